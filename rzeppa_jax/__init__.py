@@ -1,0 +1,25 @@
+"""rzeppa_jax: a differentiable multibody model of the Rzeppa constant-velocity joint.
+
+Model: Valentini (2013), penalty (Hertz-spring) connections in place of redundant constraints,
+integrated with diffrax in float64.  See README.md and shared MODEL.md for the physics.
+"""
+
+from . import _x64  # noqa: F401  (float64 before anything else)
+from ._x64 import require_x64 as require_x64
+from .dynamics import Observables as Observables
+from .errors import PAPER_CASES as PAPER_CASES
+from .errors import Errors as Errors
+from .errors import paper_flatness as paper_flatness
+from .errors import paper_groove_inclination as paper_groove_inclination
+from .errors import paper_groove_radius as paper_groove_radius
+from .params import DEG as DEG
+from .params import MM as MM
+from .params import RPM as RPM
+from .params import CageSupport as CageSupport
+from .params import JointParams as JointParams
+from .simulate import SimulationError as SimulationError
+from .simulate import SimulationResult as SimulationResult
+from .simulate import SolverSettings as SolverSettings
+from .simulate import simulate as simulate
+
+__version__ = "0.1.0"

@@ -1,0 +1,298 @@
+"""Equations of motion of the penalty (Hertz-spring) joint, eq. (9), and its reactions.
+
+Generalised coordinates ``q`` (15), all physical (SI):
+  q[0]      twist phi = theta_o - theta_i of the outer ring (rad)
+  q[1:3]    cage tilt (rotations about x then y of the bisector frame, rad)
+  q[3:9]    u of the six inner half-balls on their inner groove circles (rad)
+  q[9:15]   u of the six outer half-balls on their outer groove circles (rad)
+The inner ring is driven, theta_i = omega_in t; it has no coordinate.  The cage spin about its
+own normal is left out: with no friction nothing loads it (MODEL.md), so it is a neutral mode.
+
+Forces come from energies by autodiff: the Hertz potential V (eqs 6-7) and the Rayleigh
+function of the dampers (eq. 8) are written in Cartesian positions and velocities; their
+gradients are mapped to generalised forces by one vector-Jacobian product of the positions.
+The kinetic terms are hand-structured (a half-ball on a circular groove has the constant
+generalised mass m R^2; the outer ring and its six half-balls form an arrowhead matrix solved in
+closed form).  ``lagrangian_accelerations`` derives the same equations from the Lagrangian by
+``jax.hessian`` and is the reference the tests compare with.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .contact import hertz_energy_scalar, hertz_energy_vec, length_rate
+from .errors import Errors
+from .geometry import (
+    E_Z,
+    Grooves,
+    cage_normal,
+    inner_grooves,
+    outer_axis,
+    outer_grooves,
+    rot_y,
+    rot_z,
+)
+from .params import CageSupport, JointParams
+
+NQ = 15
+TWIST = 0
+CAGE = slice(1, 3)
+U_IN = slice(3, 9)
+U_OUT = slice(9, 15)
+
+
+class Model(eqx.Module):
+    """Params, errors and articulation bundled with the derived groove circles."""
+
+    params: JointParams
+    errors: Errors
+    beta: Float[Array, ""]
+    inner: Grooves
+    outer: Grooves
+
+
+def make_model(params: JointParams, errors: Errors, beta) -> Model:
+    beta = jnp.asarray(beta, dtype=jnp.float64)
+    return Model(params, errors, beta, inner_grooves(params, errors), outer_grooves(params, errors))
+
+
+# ----------------------------------------------------------------------------- kinematics
+def positions(model: Model, q, t):
+    """World positions of the inner and outer half-balls (6, 3) each, and the cage normal."""
+    theta = model.params.omega_in * t
+    r_in = rot_z(theta)
+    r_out = rot_y(model.beta) @ rot_z(theta + q[TWIST])
+    x_in = model.inner.point(q[U_IN]) @ r_in.T
+    x_out = model.outer.point(q[U_OUT]) @ r_out.T
+    m = cage_normal(model.beta, q[CAGE])
+    return x_in, x_out, m
+
+
+def velocities(model: Model, q, qd, t):
+    """(positions, their time derivatives) along q_dot, including the driven rotation."""
+    return jax.jvp(lambda q_, t_: positions(model, q_, t_), (q, t), (qd, jnp.ones_like(t)))
+
+
+def world_accelerations(model: Model, q, qd, qdd, t):
+    """Second time derivative of the positions along (q_dot, q_ddot)."""
+
+    def path(s):
+        return positions(model, q + s * qd + 0.5 * s * s * qdd, t + s)
+
+    def first(s):
+        return jax.jvp(path, (s,), (jnp.ones_like(s),))[1]
+
+    zero = jnp.zeros_like(t)
+    return jax.jvp(first, (zero,), (jnp.ones_like(zero),))[1]
+
+
+# ----------------------------------------------------------------------------- energies
+def deflections(model: Model, x_in, x_out, m):
+    """Ball-ball separation vectors d_j (6, 3) and signed ball-cage deflections s_j (6,)."""
+    d = x_out - x_in
+    s = x_in @ m - model.errors.cage_flatness  # eq. (7), zero-force offset h_j
+    return d, s
+
+
+def potential(model: Model, x_in, x_out, m):
+    """Hertz potential energy of the 12 springs, V = (2/5) k |x|^(5/2) (eqs 6-7) [J]."""
+    p = model.params
+    d, s = deflections(model, x_in, x_out, m)
+    return jnp.sum(hertz_energy_vec(p.k_ball_ball, d)) + jnp.sum(
+        hertz_energy_scalar(p.k_ball_cage, s)
+    )
+
+
+def deflection_rates(model: Model, x_in, x_out, m, v_in, v_out, m_dot):
+    d = x_out - x_in
+    rate_bb = length_rate(d, v_out - v_in)
+    rate_bc = v_in @ m + x_in @ m_dot
+    return rate_bb, rate_bc
+
+
+def rayleigh(model: Model, x, v):
+    """Rayleigh dissipation function 1/2 sum c (rate of deflection)^2 (eq. 8) [W/2]."""
+    p = model.params
+    rate_bb, rate_bc = deflection_rates(model, *x, *v)
+    return 0.5 * p.damping_ball_groove * jnp.sum(rate_bb**2) + 0.5 * p.damping_ball_cage * jnp.sum(
+        rate_bc**2
+    )
+
+
+def dissipation_power(model: Model, x, v):
+    """Power dissipated by the dampers, sum c rate^2 = 2 R [W]."""
+    return 2.0 * rayleigh(model, x, v)
+
+
+def cartesian_forces(model: Model, x, v):
+    """Spring + damper forces on (inner half-balls, outer half-balls, cage normal m)."""
+    f_el = jax.grad(lambda x_: potential(model, *x_))(x)
+    f_damp = jax.grad(lambda v_: rayleigh(model, x, v_))(v)
+    return jax.tree.map(lambda a, b: -(a + b), f_el, f_damp)
+
+
+def kinetic_energy(model: Model, q, qd, t):
+    """Half-balls, outer ring and cage tilt (the driven inner ring's constant energy left out)."""
+    p = model.params
+    _, (v_in, v_out, m_dot) = velocities(model, q, qd, t)
+    omega_o = p.omega_in + qd[TWIST]
+    return (
+        0.5 * p.half_ball_mass * (jnp.sum(v_in**2) + jnp.sum(v_out**2))
+        + 0.5 * p.outer_inertia * omega_o**2
+        + 0.5 * p.cage_diametral_inertia * jnp.sum(m_dot**2)
+    )
+
+
+# ----------------------------------------------------------------------------- forces
+def generalized_forces(model: Model, q, qd, t):
+    """Q = J^T F of springs and dampers, plus the resisting torque -T on the twist."""
+    (x, v) = velocities(model, q, qd, t)
+    f = cartesian_forces(model, x, v)
+    _, vjp = jax.vjp(lambda q_: positions(model, q_, t), q)
+    (gen,) = vjp(f)
+    return gen.at[TWIST].add(-model.params.torque)
+
+
+def _cage_mass_bias(model: Model, c, cd):
+    """Cage tilt: M_c = I_d J^T J and bias I_d J^T (dJ/dt c_dot), J = dm/dc (3 x 2)."""
+    jac = jax.jacfwd(lambda c_: cage_normal(model.beta, c_))(c)
+
+    def mdot(s):
+        return jax.jvp(lambda c_: cage_normal(model.beta, c_), (c + s * cd,), (cd,))[1]
+
+    m_ddot = jax.jvp(mdot, (jnp.zeros(()),), (jnp.ones(()),))[1]
+    i_d = model.params.cage_diametral_inertia
+    return i_d * jac.T @ jac, i_d * jac.T @ m_ddot
+
+
+def accelerations(model: Model, q, qd, t):
+    """q_ddot from the hand-structured equations of motion M(q) q_ddot = Q - b(q, q_dot)."""
+    p = model.params
+    mh = p.half_ball_mass
+    omega = p.omega_in
+    gen = generalized_forces(model, q, qd, t)
+
+    # inner half-balls: ring turning at constant omega about z (ring-frame Kane equations);
+    # m R^2 u_dd + m omega^2 T_z P_z = Q  (T = dP/du, T.P = 0 on a circle)
+    p_in = model.inner.point(q[U_IN])
+    t_in = model.inner.tangent(q[U_IN])
+    m_uu_in = mh * model.inner.radius**2
+    b_in = mh * omega**2 * t_in[:, 2] * p_in[:, 2]
+    udd_in = (gen[U_IN] - b_in) / m_uu_in
+
+    # outer ring + outer half-balls: arrowhead mass matrix
+    big_omega = omega + qd[TWIST]
+    p_out = model.outer.point(q[U_OUT])
+    t_out = model.outer.tangent(q[U_OUT])
+    ud_out = qd[U_OUT]
+    zxp_x, zxp_y = -p_out[:, 1], p_out[:, 0]  # e_z x P
+    m_tt = p.outer_inertia + mh * jnp.sum(zxp_x**2 + zxp_y**2)
+    m_tu = mh * (zxp_x * t_out[:, 0] + zxp_y * t_out[:, 1])
+    m_uu = mh * model.outer.radius**2
+    b_u = mh * big_omega**2 * t_out[:, 2] * p_out[:, 2]
+    b_t = 2.0 * mh * big_omega * jnp.sum(ud_out * (p_out[:, 0] * t_out[:, 0] + p_out[:, 1] * t_out[:, 1]))
+    f_t = gen[TWIST] - b_t
+    f_u = gen[U_OUT] - b_u
+    tdd = (f_t - jnp.sum(m_tu * f_u / m_uu)) / (m_tt - jnp.sum(m_tu**2 / m_uu))
+    udd_out = (f_u - m_tu * tdd) / m_uu
+
+    # cage tilt
+    if p.cage_support is CageSupport.FREE:
+        m_c, b_c = _cage_mass_bias(model, q[CAGE], qd[CAGE])
+        cdd = jnp.linalg.solve(m_c, gen[CAGE] - b_c)
+    else:
+        cdd = jnp.zeros(2)
+    return jnp.concatenate([tdd[None], cdd, udd_in, udd_out])
+
+
+def lagrangian_accelerations(model: Model, q, qd, t):
+    """Reference: the same equations from L = T - V by autodiff (jax.hessian mass matrix).
+
+    Slow (about an order of magnitude per call); used only by tests to check
+    ``accelerations``.  The cage is free here (compare with CageSupport.FREE).
+    """
+
+    def lag(q_, qd_, t_):
+        x = positions(model, q_, t_)
+        return kinetic_energy(model, q_, qd_, t_) - potential(model, *x)
+
+    mass = jax.hessian(lag, argnums=1)(q, qd, t)
+    dl_dq = jax.grad(lag, argnums=0)(q, qd, t)
+    _, mixed = jax.jvp(
+        lambda q_, t_: jax.grad(lag, argnums=1)(q_, qd, t_), (q, t), (qd, jnp.ones_like(t))
+    )
+    x, v = velocities(model, q, qd, t)
+    damp = jax.grad(lambda qd_: rayleigh(model, x, velocities(model, q, qd_, t)[1]))(qd)
+    q_nc = -damp
+    q_nc = q_nc.at[TWIST].add(-model.params.torque)
+    return jnp.linalg.solve(mass, dl_dq + q_nc - mixed)
+
+
+# ----------------------------------------------------------------------------- outputs
+class Observables(eqx.Module):
+    """Everything the paper monitors (and more) at one instant, world frame G, SI units."""
+
+    omega_out: Float[Array, ""]
+    twist: Float[Array, ""]
+    input_torque: Float[Array, ""]
+    inner_bearing_force: Float[Array, "3"]
+    inner_bearing_moment: Float[Array, "3"]
+    outer_bearing_force: Float[Array, "3"]
+    outer_bearing_moment: Float[Array, "3"]
+    cage_reaction: Float[Array, "3"]
+    ball_groove_force: Float[Array, "6"]  # ball-ball spring force magnitude (elastic + damper)
+    ball_cage_force: Float[Array, "6"]  # signed force of the cage on ball j along m
+    cage_normal: Float[Array, "3"]
+    input_power: Float[Array, ""]
+    output_power: Float[Array, ""]
+    dissipation: Float[Array, ""]
+    energy: Float[Array, ""]  # kinetic + potential
+
+
+def observe(model: Model, q, qd, t) -> Observables:
+    p = model.params
+    mh = p.half_ball_mass
+    qdd = accelerations(model, q, qd, t)
+    x, v = velocities(model, q, qd, t)
+    a_in, a_out, _ = world_accelerations(model, q, qd, qdd, t)
+    f_in, f_out, _ = cartesian_forces(model, x, v)
+    x_in, x_out, m = x
+
+    # half-ball on ring: -(groove force on half-ball) = F_springs - m a
+    load_in = f_in - mh * a_in
+    load_out = f_out - mh * a_out
+    mom_in = jnp.sum(jnp.cross(x_in, load_in), axis=0)
+    mom_out = jnp.sum(jnp.cross(x_out, load_out), axis=0)
+    axis = outer_axis(model.beta)
+    input_torque = -mom_in @ E_Z
+    inner_moment = -(mom_in - (mom_in @ E_Z) * E_Z)
+    outer_moment = -(mom_out - (mom_out @ axis) * axis)
+
+    # cage force on each ball, along m: -(dV/ds + c s_dot)
+    d, s = deflections(model, *x)
+    rate_bb, rate_bc = deflection_rates(model, *x, *v)
+    f_cage = -(jax.grad(lambda s_: jnp.sum(hertz_energy_scalar(p.k_ball_cage, s_)))(s)
+               + p.damping_ball_cage * rate_bc)
+    f_bb = jnp.sqrt(jnp.sum((f_out) ** 2, axis=-1))
+    omega_out = p.omega_in + qd[TWIST]
+    return Observables(
+        omega_out=omega_out,
+        twist=q[TWIST],
+        input_torque=input_torque,
+        inner_bearing_force=-jnp.sum(load_in, axis=0),
+        inner_bearing_moment=inner_moment,
+        outer_bearing_force=-jnp.sum(load_out, axis=0),
+        outer_bearing_moment=outer_moment,
+        cage_reaction=jnp.sum(f_cage) * m,  # spherical joint balances the balls' push on it
+        ball_groove_force=f_bb,
+        ball_cage_force=f_cage,
+        cage_normal=m,
+        input_power=input_torque * p.omega_in,
+        output_power=p.torque * omega_out,
+        dissipation=dissipation_power(model, x, v),
+        energy=kinetic_energy(model, q, qd, t) + potential(model, *x),
+    )

@@ -1,0 +1,127 @@
+"""Irregularity metrics and order spectra over whole revolutions (pure, differentiable).
+
+Signals are sampled uniformly in the input angle over ``n_rev`` whole revolutions; the
+result arrays of ``simulate`` include both ends, so the last sample (= the first, one period
+later) is dropped before a DFT.  Rotation order k (k cycles per input revolution) is DFT bin
+k * n_rev, so an order spectrum is exact for every order below the Nyquist order.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .geometry import E_Z, rot_y
+
+E_X = jnp.array([1.0, 0.0, 0.0])
+
+
+def _periodic(signal):
+    return signal[:-1]
+
+
+def order_components(signal, samples_per_revolution: int, max_order: int = 12):
+    """Complex amplitude c_k of each rotation order k = 0..max_order.
+
+    signal(theta) ~ c_0 + sum_k Re(c_k exp(i k theta)); |c_k| is the amplitude of order k.
+    ``signal`` holds n_rev * samples_per_revolution + 1 samples (both ends).  The complex
+    components are smooth functions of the inputs (use them for gradients at zero error, where
+    the amplitudes |c_k| are not differentiable).
+    """
+    x = _periodic(signal)
+    n = x.shape[0]
+    n_rev = n // samples_per_revolution
+    if n_rev * samples_per_revolution != n:
+        raise ValueError(
+            f"signal of {n + 1} samples does not span whole revolutions of "
+            f"{samples_per_revolution} samples"
+        )
+    if max_order >= samples_per_revolution // 2:
+        raise ValueError(
+            f"max_order = {max_order} needs more than {2 * max_order} samples per revolution"
+        )
+    spec = jnp.fft.rfft(x) / n
+    c = spec[jnp.arange(max_order + 1) * n_rev]
+    return c.at[1:].multiply(2.0)
+
+
+def order_amplitudes(signal, samples_per_revolution: int, max_order: int = 12):
+    """Amplitude |c_k| of each rotation order k = 0..max_order (order 0: the mean)."""
+    c = order_components(signal, samples_per_revolution, max_order)
+    return jnp.abs(c)
+
+
+def peak_to_peak(signal):
+    x = _periodic(signal)
+    return jnp.max(x) - jnp.min(x)
+
+
+def smooth_peak_to_peak(signal, width):
+    """Differentiable peak-to-peak: soft max minus soft min (log-sum-exp at scale ``width``).
+
+    Exceeds the true peak-to-peak by at most 2 * width * log(n); choose ``width`` a small
+    fraction of the expected ripple.
+    """
+    x = _periodic(signal) / width
+    return width * (jax_logsumexp(x) + jax_logsumexp(-x))
+
+
+def jax_logsumexp(x):
+    m = jnp.max(x)
+    return m + jnp.log(jnp.sum(jnp.exp(x - m)))
+
+
+def rms(signal):
+    """Root mean square about the mean over whole revolutions."""
+    x = _periodic(signal)
+    return jnp.sqrt(jnp.mean((x - jnp.mean(x)) ** 2))
+
+
+def mean(signal):
+    """Mean over whole revolutions (signal: time on axis 0)."""
+    return jnp.mean(_periodic(signal), axis=0)
+
+
+def inplane_moments(result):
+    """Bearing moments on each ring in the plane of the two axes, perpendicular to the ring's
+    own axis: inner M . e_x, outer M . R_y(beta) e_x.  Global statics makes their means
+    T tan(beta/2) (eq. 10)."""
+    inner = result.obs.inner_bearing_moment @ E_X
+    outer = result.obs.outer_bearing_moment @ (rot_y(result.beta) @ E_X)
+    return inner, outer
+
+
+def secondary_torque(input_torque, beta):
+    """C_2 = C_in tan(beta / 2), eq. (10)."""
+    return input_torque * jnp.tan(0.5 * beta)
+
+
+def energy_balance(result):
+    """Mean powers over the measured revolutions: (input - output, dissipation, dE/dt).
+
+    Over a steady revolution input - output = dissipation + (E_end - E_start) / duration.
+    Trapezoid on the uniform grid (spectrally accurate for periodic signals).
+    """
+    o = result.obs
+    duration = result.t[-1] - result.t[0]
+
+    def avg(x):
+        return jnp.trapezoid(x, result.t) / duration
+
+    net = avg(o.input_power - o.output_power)
+    diss = avg(o.dissipation)
+    de = (o.energy[-1] - o.energy[0]) / duration
+    return net, diss, de
+
+
+__all__ = [
+    "order_components",
+    "order_amplitudes",
+    "peak_to_peak",
+    "smooth_peak_to_peak",
+    "rms",
+    "mean",
+    "inplane_moments",
+    "secondary_torque",
+    "energy_balance",
+    "E_Z",
+]

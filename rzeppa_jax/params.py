@@ -1,0 +1,184 @@
+"""Joint parameters: Table 1 of Valentini (2013) and the defaults of MODEL.md, in SI units.
+
+Every number the model uses lives here as a named field; nothing is a buried literal.
+Fields are ordinary (differentiable) leaves, so ``jax.grad`` can go through e.g. the groove
+inclination or the pressure angle.  Only the cage-support variant is static (it changes the
+structure of the equations, not a value).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _x64  # noqa: F401  (float64 before any array is made)
+
+RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
+DEG = math.pi / 180.0  # rad per degree
+MM = 1e-3  # m per mm
+
+
+class CageSupport(enum.Enum):
+    """How the cage is held (MODEL.md, "Bodies and frames" and "Known properties").
+
+    FREE: the cage is a rigid body centred at O, free to tilt about O (two tilt coordinates of
+      its unit normal ``m``; its spin about ``m`` is left out: with no friction nothing loads it).
+    BISECTOR: the cage normal is held on the bisector (homokinetic) plane normal; the tilt
+      coordinates are frozen at zero.  This is the variant the paper's 1x flatness finding may
+      come from.
+    """
+
+    FREE = "free"
+    BISECTOR = "bisector"
+
+
+def _concrete(x) -> float | None:
+    """The value of a scalar leaf if it is concrete (not traced by jit/grad/vmap), else None."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    arr = np.asarray(x)
+    if arr.shape != ():
+        return None
+    return float(arr)
+
+
+# name -> (lower, upper, lower_inclusive, unit for messages, SI-to-display factor)
+_RANGES = {
+    "groove_radius": (0.0, 1.0, False, "mm", 1e3),
+    "groove_inclination": (0.0, 45.0 * DEG, False, "deg", 1 / DEG),
+    "ball_radius": (0.0, 1.0, False, "mm", 1e3),
+    "youngs_modulus": (1e9, 1e13, False, "GPa", 1e-9),
+    "poisson_ratio": (0.0, 0.5, True, "-", 1.0),
+    "omega_in": (0.0, 100_000 * RPM, False, "rpm", 1 / RPM),
+    "torque": (0.0, 1e5, False, "N m", 1.0),
+    "pressure_angle": (0.0, 90.0 * DEG, False, "deg", 1 / DEG),
+    "lambda_ball_groove": (0.0, 10.0, False, "-", 1.0),
+    "lambda_ball_cage": (0.0, 10.0, False, "-", 1.0),
+    "density": (0.0, 1e5, False, "kg/m^3", 1.0),
+    "outer_inertia": (0.0, 1e3, False, "kg m^2", 1.0),
+    "cage_mass": (0.0, 1e3, False, "kg", 1.0),
+    "damping_ratio": (0.0, 1.0, True, "-", 1.0),
+}
+
+
+class JointParams(eqx.Module):
+    """Nominal (error-free) joint: geometry, material, load and inertias, SI units.
+
+    Table 1 (Valentini 2013): ``groove_radius`` 45 mm, ``groove_inclination`` 10 deg,
+    ``ball_radius`` 10 mm, ``youngs_modulus`` 206 GPa, ``poisson_ratio`` 0.3, ``omega_in``
+    1000 rpm, ``torque`` 50 N m.  MODEL.md defaults (not given by the paper): pressure angle
+    45 deg, steel density 7850 kg/m^3, outer-ring polar inertia 2e-3 kg m^2, cage mass 0.25 kg
+    (thin ring at the groove radius), 5 % of critical damping.
+    """
+
+    groove_radius: float = 45.0 * MM  # R_groove, ball-centre circle [m]
+    groove_inclination: float = 10.0 * DEG  # gamma [rad]; inner +gamma, outer -gamma
+    ball_radius: float = 10.0 * MM  # R_ball [m]
+    youngs_modulus: float = 206e9  # E [Pa]
+    poisson_ratio: float = 0.3  # nu [-]
+    omega_in: float = 1000.0 * RPM  # driven inner-ring speed [rad/s]
+    torque: float = 50.0  # resisting torque T on the outer ring [N m]
+    pressure_angle: float = 45.0 * DEG  # alpha in eq. (5)-(6) [rad]
+    lambda_ball_groove: float = 0.288  # lambda of eq. (2) for ball-groove contact
+    lambda_ball_cage: float = 1.040  # lambda of eq. (7) for ball-cage contact
+    density: float = 7850.0  # ball steel [kg/m^3]
+    outer_inertia: float = 2e-3  # J_o, outer ring polar inertia [kg m^2]
+    cage_mass: float = 0.25  # [kg]
+    damping_ratio: float = 0.05  # fraction of critical damping, eq. (8)
+    cage_support: CageSupport = eqx.field(static=True, default=CageSupport.FREE)
+
+    def __check_init__(self):
+        for name, (lo, hi, lo_incl, unit, fac) in _RANGES.items():
+            v = _concrete(getattr(self, name))
+            if v is None:
+                continue
+            ok_lo = v >= lo if lo_incl else v > lo
+            if not (math.isfinite(v) and ok_lo and v < hi):
+                bracket = "[" if lo_incl else "("
+                raise ValueError(
+                    f"JointParams.{name} = {v * fac:.6g} {unit} is out of range; allowed "
+                    f"{bracket}{lo * fac:.6g}, {hi * fac:.6g}) {unit}"
+                )
+        rb, rg = _concrete(self.ball_radius), _concrete(self.groove_radius)
+        if rb is not None and rg is not None and not rb < 0.5 * rg:
+            # Six balls on a circle of radius R are R apart (chord of 60 deg): they must not overlap.
+            raise ValueError(
+                f"JointParams.ball_radius = {rb * 1e3:.6g} mm does not fit: six balls on the "
+                f"groove radius {rg * 1e3:.6g} mm need ball_radius < {0.5 * rg * 1e3:.6g} mm"
+            )
+        if not isinstance(self.cage_support, CageSupport):
+            raise ValueError(
+                f"JointParams.cage_support = {self.cage_support!r}; allowed: "
+                f"{[c.value for c in CageSupport]}"
+            )
+
+    # --- derived material and contact constants (eqs 3-7) -------------------------------
+    @property
+    def c_e(self):
+        """C_E = 2 (1 - nu^2) / E, eq. (3) [1/Pa]."""
+        return 2.0 * (1.0 - self.poisson_ratio**2) / self.youngs_modulus
+
+    @property
+    def k_ball_ball(self):
+        """Stiffness of F = k |d|^(3/2) for the ball-ball spring, eq. (6) inverted [N/m^1.5].
+
+        |d| = (2/sin alpha) lambda (F^2 C_E^2 / K_D)^(1/3), K_D = 1.5/(1/R_ball + 1/R_groove)
+        (eq. 4)  =>  F = (|d| sin alpha / (2 lambda))^(3/2) sqrt(K_D) / C_E.
+        """
+        k_d = 1.5 / (1.0 / self.ball_radius + 1.0 / self.groove_radius)
+        s = jnp.sin(self.pressure_angle) / (2.0 * self.lambda_ball_groove)
+        return s**1.5 * jnp.sqrt(k_d) / self.c_e
+
+    @property
+    def k_ball_cage(self):
+        """Stiffness of F = k |s|^(3/2) for the ball-cage spring, eq. (7), K_D = 2 R_ball."""
+        k_d = 2.0 * self.ball_radius
+        return (1.0 / self.lambda_ball_cage) ** 1.5 * jnp.sqrt(k_d) / self.c_e
+
+    @property
+    def half_ball_mass(self):
+        """Mass of one equivalent (half) ball: half of rho 4/3 pi R_ball^3 [kg]."""
+        return 0.5 * self.density * (4.0 / 3.0) * jnp.pi * self.ball_radius**3
+
+    @property
+    def cage_diametral_inertia(self):
+        """Thin ring at the groove radius: m R^2 / 2 [kg m^2]."""
+        return 0.5 * self.cage_mass * self.groove_radius**2
+
+    # --- nominal operating loads and damping (eq. 8) --------------------------------------
+    @property
+    def nominal_ball_groove_load(self):
+        """Ball-ball spring force of the ideal joint at beta = 0: T / (6 R cos gamma) [N].
+
+        Each outer half-ball can only push along the outer groove plane normal n_o, whose
+        circumferential component cos(gamma) gives the torque arm R.
+        """
+        return self.torque / (6.0 * self.groove_radius * jnp.cos(self.groove_inclination))
+
+    @property
+    def nominal_ball_cage_load(self):
+        """Ball-cage force of the ideal joint at beta = 0: 2 F_bb sin(gamma) [N].
+
+        The cage balances the component of the ball-ball force along the inner groove tangent.
+        """
+        return 2.0 * self.nominal_ball_groove_load * jnp.sin(self.groove_inclination)
+
+    @property
+    def damping_ball_groove(self):
+        """c = zeta 2 sqrt(k_lin m_half), k_lin = dF/dd at the nominal load, eq. (8) [N s/m]."""
+        return _damping(self.k_ball_ball, self.nominal_ball_groove_load, self)
+
+    @property
+    def damping_ball_cage(self):
+        return _damping(self.k_ball_cage, self.nominal_ball_cage_load, self)
+
+
+def _damping(k, load, p: JointParams):
+    # F = k d^1.5 -> dF/dd = 1.5 k d^0.5 = 1.5 k^(2/3) F^(1/3)
+    k_lin = 1.5 * k ** (2.0 / 3.0) * load ** (1.0 / 3.0)
+    return p.damping_ratio * 2.0 * jnp.sqrt(k_lin * p.half_ball_mass)

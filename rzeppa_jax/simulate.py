@@ -1,0 +1,387 @@
+"""Time integration with diffrax: consistent initial state, solve, result pytree.
+
+Integration variable and state
+------------------------------
+The solver's "time" is the input angle theta = omega_in t (rad), so one revolution is 2 pi
+whatever the speed.  The state is measured relative to the ideal rigid kinematics q_kin(theta)
+(twist 0, cage on the bisector plane, balls on the groove intersections) and scaled by
+``STATE_SCALE`` = 1 urad:
+
+    z = [ (q - q_kin) / s ,  (dq/dtheta - dq_kin/dtheta) / s ]
+
+so every component is an elastic deflection of order 1..1e3, not an absolute angle of several
+radians whose round-off would swamp the Newton tolerance of the implicit stages.  The
+irregularity is then read off the state exactly: r = omega_o/omega_in - 1 = s * z_vel[twist].
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Float, Int
+
+from ._x64 import require_x64
+from .dynamics import CAGE, NQ, TWIST, Model, Observables, accelerations, make_model, observe
+from .errors import Errors
+from .geometry import kinematic_u_derivatives
+from .params import DEG, CageSupport, JointParams
+
+STATE_SCALE = 1e-6  # rad per unit of state
+
+
+class SimulationError(RuntimeError):
+    """A simulation that did not produce a trustworthy result (message says what to try)."""
+
+
+class SolverSettings(eqx.Module):
+    """Integrator settings.  Fields marked static fix array shapes or the compiled program.
+
+    rtol, atol: step-size control of the scaled state (atol in units of STATE_SCALE = 1 urad,
+        and 1 urad of dq/dtheta, i.e. 1e-6 of irregularity).  The defaults reach the noise floor
+        of the ideal joint (every non-6x order below 1e-9; README, "Accuracy").
+    newton_rtol, newton_atol: tolerances of the implicit stages' chord iterations, set on
+        purpose rather than inherited from the step controller.  diffrax stops the chord
+        iteration when the predicted remaining error is below kappa = 0.01 times this scale;
+        inherited tolerances (1e-6) made most steps fail to converge and be rejected (7000
+        steps per revolution instead of ~700, README "Speed").
+    solver: "kvaerno4" (default, implicit, L-stable ESDIRK), "kvaerno5", "kvaerno3", or the
+        explicit "tsit5" / "dopri8" (see README for when each is the right choice).
+    settle_revolutions: revolutions integrated and discarded before measuring, so that the
+        start-up transient (mainly the outer-ring torsional mode, ~3 kHz, about 1.5 % of
+        critical, decaying by ~1e-7 per revolution at 1000 rpm) has died out.
+    measure_revolutions, samples_per_revolution: the output grid (whole revolutions, uniform in
+        the input angle, so order spectra are exact DFTs).
+    """
+
+    rtol: float = 1e-6
+    atol: float = 1e-4
+    newton_rtol: float = 1e-2
+    newton_atol: float = 1.0
+    settle_revolutions: int = eqx.field(static=True, default=1)
+    measure_revolutions: int = eqx.field(static=True, default=1)
+    samples_per_revolution: int = eqx.field(static=True, default=360)
+    max_steps: int = eqx.field(static=True, default=20_000)
+    solver: str = eqx.field(static=True, default="kvaerno4")
+
+    def __check_init__(self):
+        for name in ("rtol", "atol", "newton_rtol", "newton_atol"):
+            v = getattr(self, name)
+            if not isinstance(v, jax.core.Tracer) and not (0.0 < float(v) <= 10.0):
+                raise ValueError(f"SolverSettings.{name} = {v} must lie in (0, 10]")
+        if self.settle_revolutions < 0 or self.measure_revolutions < 1:
+            raise ValueError(
+                "SolverSettings needs settle_revolutions >= 0 and measure_revolutions >= 1, got "
+                f"{self.settle_revolutions} and {self.measure_revolutions}"
+            )
+        if self.samples_per_revolution < 32:
+            raise ValueError(
+                f"SolverSettings.samples_per_revolution = {self.samples_per_revolution}; at "
+                "least 32 are needed to resolve orders up to 12 without aliasing"
+            )
+        if self.solver not in SOLVERS:
+            raise ValueError(
+                f"SolverSettings.solver = {self.solver!r}; allowed: {sorted(SOLVERS)}"
+            )
+
+
+def _kvaerno5(s: SolverSettings):
+    return diffrax.Kvaerno5(
+        root_finder=diffrax.VeryChord(rtol=s.newton_rtol, atol=s.newton_atol)
+    )
+
+
+SOLVERS = {
+    "kvaerno5": _kvaerno5,
+    "kvaerno4": lambda s: diffrax.Kvaerno4(
+        root_finder=diffrax.VeryChord(rtol=s.newton_rtol, atol=s.newton_atol)
+    ),
+    "kvaerno3": lambda s: diffrax.Kvaerno3(
+        root_finder=diffrax.VeryChord(rtol=s.newton_rtol, atol=s.newton_atol)
+    ),
+    "tsit5": lambda s: diffrax.Tsit5(),
+    "dopri8": lambda s: diffrax.Dopri8(),
+}
+
+
+class SimulationResult(eqx.Module):
+    """Time histories over the measured revolutions (N + 1 samples, both ends included)."""
+
+    beta: Float[Array, ""]
+    t: Float[Array, " n"]  # time [s] from the start of the integration
+    theta_in: Float[Array, " n"]  # input angle [rad]
+    irregularity: Float[Array, " n"]  # omega_o / omega_in - 1
+    obs: Observables  # every field with a leading time axis
+    initial_residual: Float[Array, ""]  # max |acceleration residual| of the t = 0 equilibrium
+    num_steps: Int[Array, ""]
+    num_accepted_steps: Int[Array, ""]
+    num_rejected_steps: Int[Array, ""]
+    solver_result: diffrax.RESULTS
+    equilibrium_result: optx.RESULTS
+    samples_per_revolution: int = eqx.field(static=True)
+
+    @property
+    def omega_out(self):
+        return self.obs.omega_out
+
+    def check(self, context: str = "") -> "SimulationResult":
+        """Raise SimulationError if the equilibrium or the integration failed."""
+        where = f" ({context})" if context else ""
+        if not bool(self.equilibrium_result == optx.RESULTS.successful):
+            raise SimulationError(
+                f"static equilibrium at t = 0 did not converge{where}: "
+                f"{optx.RESULTS[self.equilibrium_result]} (max residual "
+                f"{float(self.initial_residual):.3g}). The errors may be too large for a ball "
+                "to keep its seat; try smaller errors or a larger torque."
+            )
+        if not bool(self.solver_result == diffrax.RESULTS.successful):
+            raise SimulationError(
+                f"time integration failed{where}: {diffrax.RESULTS[self.solver_result]} "
+                f"after {int(self.num_steps)} steps ({int(self.num_rejected_steps)} rejected). "
+                "Try SolverSettings(max_steps=...) larger, looser rtol/atol, or fewer "
+                "revolutions; near beta = 2 gamma the joint is soft and slow to solve."
+            )
+        if not bool(jnp.all(jnp.isfinite(self.irregularity))):
+            raise SimulationError(f"simulation produced non-finite values{where}")
+        return self
+
+
+# ----------------------------------------------------------------------------- vector field
+def _kinematic_reference(model: Model, theta):
+    u, du, ddu = kinematic_u_derivatives(model.params, model.beta, theta)
+    pad = jnp.zeros(3)
+    return (
+        jnp.concatenate([pad, u]),
+        jnp.concatenate([pad, du]),
+        jnp.concatenate([pad, ddu]),
+    )
+
+
+def _physical(model: Model, theta, z):
+    omega = model.params.omega_in
+    qk, dqk, _ = _kinematic_reference(model, theta)
+    q = qk + STATE_SCALE * z[:NQ]
+    qd = omega * (dqk + STATE_SCALE * z[NQ:])
+    return q, qd, theta / omega
+
+
+def vector_field(theta, z, model: Model):
+    """dz/dtheta of the scaled relative state (pure; parameters travel in ``model``)."""
+    omega = model.params.omega_in
+    qk, dqk, ddqk = _kinematic_reference(model, theta)
+    q = qk + STATE_SCALE * z[:NQ]
+    qd = omega * (dqk + STATE_SCALE * z[NQ:])
+    qdd = accelerations(model, q, qd, theta / omega)
+    zvel_dot = (qdd / omega**2 - ddqk) / STATE_SCALE
+    if model.params.cage_support is CageSupport.BISECTOR:
+        zvel_dot = zvel_dot.at[CAGE].set(0.0)
+    return jnp.concatenate([z[NQ:], zvel_dot])
+
+
+def _equilibrium_residual(zpos, args):
+    """Accelerations with the relative velocity set to zero: quasi-static balance incl. the
+    inertial loads of steady rotation."""
+    model, theta = args
+    z = jnp.concatenate([zpos, jnp.zeros(NQ)])
+    res = vector_field(theta, z, model)[NQ:]
+    if model.params.cage_support is CageSupport.BISECTOR:
+        res = res.at[CAGE].set(zpos[CAGE])
+    return res
+
+
+def _residual_weights(p: JointParams):
+    """Generalised masses that turn the acceleration residual into a force-like one, so the
+    least-squares solver weighs the light half-balls and the heavy outer ring alike."""
+    i_d = p.cage_diametral_inertia
+    mu = p.half_ball_mass * p.groove_radius**2
+    return jnp.concatenate([jnp.stack([p.outer_inertia, i_d, i_d]), jnp.full(12, mu)])
+
+
+def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256):
+    """Static equilibrium at theta0 and the velocity of the quasi-static path through it.
+
+    The quasi-static balance (accelerations with zero relative velocity, so the inertial loads
+    of steady rotation are included) is solved by optimistix's Dogleg trust region on the
+    mass-weighted residual, from the ideal kinematics twisted by the nominal elastic twist.
+    Plain Newton diverges from there: at zero deflection a Hertz spring has zero stiffness, so
+    the cage tilt starts with a singular Jacobian; the trust region steps through it.
+    The initial relative velocity is dq*/dtheta of the equilibrium path (implicit function
+    theorem), so the start-up transient is only the small dynamic correction.
+    Returns (z0, optimistix result, max |acceleration residual| in state units).
+    """
+    p = model.params
+    theta0 = jnp.asarray(theta0, dtype=jnp.float64)
+    weights = _residual_weights(p)
+    d_nom = (p.nominal_ball_groove_load / p.k_ball_ball) ** (2.0 / 3.0)
+    twist0 = -d_nom / (p.groove_radius * jnp.cos(p.groove_inclination))
+    guess = jnp.zeros(NQ).at[TWIST].set(twist0 / STATE_SCALE)
+    sol = optx.least_squares(
+        lambda z, args: _equilibrium_residual(z, args) * weights,
+        optx.Dogleg(rtol=rtol, atol=atol),
+        guess,
+        args=(model, theta0),
+        max_steps=max_steps,
+        throw=False,
+    )
+    zpos = sol.value
+
+    # Quasi-static path z*(theta): G(z*, theta) = 0.  Its first two derivatives by the implicit
+    # function theorem: G_z z' = -G_theta, G_z z'' = -d2/ds2 G(z* + s z', theta + s).
+    def g(zp, th):
+        return _equilibrium_residual(zp, (model, th))
+
+    jac = lx.MatrixLinearOperator(jax.jacfwd(g)(zpos, theta0))
+    dg_dtheta = jax.jvp(lambda th: g(zpos, th), (theta0,), (jnp.ones(()),))[1]
+    zvel = -lx.linear_solve(jac, dg_dtheta).value
+
+    def dg_ds(s):
+        return jax.jvp(lambda s_: g(zpos + s_ * zvel, theta0 + s_), (s,), (jnp.ones(()),))[1]
+
+    d2g = jax.jvp(dg_ds, (jnp.zeros(()),), (jnp.ones(()),))[1]
+    zacc = -lx.linear_solve(jac, d2g).value
+
+    # Dynamic correction: with the path's velocity and acceleration imposed, solve the full
+    # equations of motion F(z, z', theta0) = z'' for the position.  This puts the start on the
+    # periodic orbit up to O((omega/omega_n)^4) and leaves only a tiny transient in the lightly
+    # damped torsion and cage modes (about 1 % of critical).
+    def dyn_residual(zp, args):
+        f = vector_field(theta0, jnp.concatenate([zp, zvel]), model)[NQ:] - zacc
+        if p.cage_support is CageSupport.BISECTOR:
+            f = f.at[CAGE].set(zp[CAGE])
+        return f * weights
+
+    sol2 = optx.least_squares(
+        dyn_residual, optx.Dogleg(rtol=rtol, atol=atol), zpos, max_steps=max_steps, throw=False
+    )
+    zpos = sol2.value
+    residual = jnp.max(jnp.abs(dyn_residual(zpos, None) / weights))
+    result = optx.RESULTS.where(sol.result == optx.RESULTS.successful, sol2.result, sol.result)
+    return jnp.concatenate([zpos, zvel]), result, residual
+
+
+# ----------------------------------------------------------------------------- simulate
+@eqx.filter_jit
+def _simulate(params: JointParams, errors: Errors, beta, settings: SolverSettings):
+    params_gamma = params.groove_inclination
+    beta = eqx.error_if(
+        jnp.asarray(beta, dtype=jnp.float64),
+        (beta < 0) | (beta >= 2.0 * params_gamma),
+        "articulation angle beta must lie in [0, 2 gamma): at 2 gamma the grooves are tangent",
+    )
+    model = make_model(params, errors, beta)
+    z0, eq_result, residual = initial_state(model)
+
+    rev = 2.0 * math.pi
+    n = settings.samples_per_revolution * settings.measure_revolutions
+    th_start = rev * settings.settle_revolutions
+    th_end = rev * (settings.settle_revolutions + settings.measure_revolutions)
+    ts = th_start + (th_end - th_start) * jnp.arange(n + 1) / n
+
+    solver = SOLVERS[settings.solver](settings)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field),
+        solver,
+        t0=0.0,
+        t1=th_end,
+        dt0=1e-3,
+        y0=z0,
+        args=model,
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(
+            rtol=settings.rtol, atol=settings.atol, pcoeff=0.3, icoeff=0.4
+        ),
+        max_steps=settings.max_steps,
+        throw=False,
+    )
+
+    def obs_at(theta, z):
+        q, qd, t = _physical(model, theta, z)
+        return observe(model, q, qd, t)
+
+    obs = jax.vmap(obs_at)(sol.ts, sol.ys)
+    return SimulationResult(
+        beta=beta,
+        t=sol.ts / params.omega_in,
+        theta_in=sol.ts,
+        irregularity=STATE_SCALE * sol.ys[:, NQ + TWIST],
+        obs=obs,
+        initial_residual=residual,
+        num_steps=sol.stats["num_steps"],
+        num_accepted_steps=sol.stats["num_accepted_steps"],
+        num_rejected_steps=sol.stats["num_rejected_steps"],
+        solver_result=sol.result,
+        equilibrium_result=eq_result,
+        samples_per_revolution=settings.samples_per_revolution,
+    )
+
+
+def check_beta(beta, params: JointParams) -> None:
+    """Refuse an articulation outside [0, 2 gamma) with a clear message (concrete values)."""
+    b = np.asarray(beta, dtype=float)
+    g2 = 2.0 * float(params.groove_inclination)
+    if not np.all(np.isfinite(b)) or np.any(b < 0) or np.any(b >= g2):
+        raise ValueError(
+            f"articulation angle beta = {np.round(b / DEG, 6).tolist()} deg is out of range; "
+            f"allowed [0, {g2 / DEG:.6g}) deg (2 x groove inclination: at beta = 2 gamma the "
+            "inner and outer grooves become tangent and lose control of the ball)"
+        )
+
+
+def simulate(
+    params: JointParams | None = None,
+    errors: Errors | None = None,
+    beta=15.0 * DEG,
+    settings: SolverSettings | None = None,
+    *,
+    throw: bool = True,
+) -> SimulationResult:
+    """Simulate the joint running at constant input speed under the resisting torque.
+
+    Pure and jit-compiled (one compilation for all error values and articulation angles; the
+    static fields of ``settings`` and ``params.cage_support`` fix the program).
+
+    Start: the static equilibrium at t = 0 (with the inertial loads of steady rotation) and the
+    velocity of the quasi-static path, so the start-up transient is only the small dynamic
+    correction.  It decays with the lightly damped outer-ring torsional mode (~3 kHz, about
+    1.5 % of critical, time constant ~3 ms): one settle revolution (60 ms at 1000 rpm, 20 time
+    constants) brings it below 1e-9 of irregularity, hence ``settle_revolutions=1``.
+
+    Args:
+        params: nominal joint (default: the paper's Table 1).
+        errors: manufacturing errors (default: none).
+        beta: articulation angle [rad], 0 <= beta < 2 gamma.
+        settings: integrator settings (default ``SolverSettings()``).
+        throw: raise ``SimulationError`` on failure (only outside jit/vmap); with False the
+            result carries ``solver_result`` / ``equilibrium_result`` codes to inspect.
+    """
+    require_x64()
+    params = JointParams() if params is None else params
+    errors = Errors.zeros() if errors is None else errors
+    settings = SolverSettings() if settings is None else settings
+    concrete = not isinstance(beta, jax.core.Tracer)
+    if concrete:
+        check_beta(beta, params)
+    res = _simulate(params, errors, beta, settings)
+    if throw and concrete and not isinstance(res.irregularity, jax.core.Tracer):
+        res.check(f"beta = {float(np.asarray(beta)) / DEG:.4g} deg")
+    return res
+
+
+def timed_simulate(params, errors, beta, settings):
+    """simulate() plus wall times: (result, compile_s, run_s) (compile by AOT lowering)."""
+    t0 = time.perf_counter()
+    res = simulate(params, errors, beta, settings)
+    jax.block_until_ready(res)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = simulate(params, errors, beta, settings)
+    jax.block_until_ready(res)
+    run = time.perf_counter() - t0
+    return res, first - run, run

@@ -1,0 +1,106 @@
+"""No NaN (values or gradients), and clear errors for bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rzeppa_jax as rz
+from rzeppa_jax import contact
+from rzeppa_jax.dynamics import NQ, make_model
+from rzeppa_jax.simulate import vector_field
+
+
+def test_hertz_laws_finite_at_zero_deflection():
+    """Energy, force and stiffness of both laws are finite (and zero) at zero deflection."""
+    for f, x in [
+        (lambda d: contact.hertz_energy_vec(1e10, d), jnp.zeros(3)),
+        (lambda s: contact.hertz_energy_scalar(1e10, s), jnp.zeros(())),
+    ]:
+        g = jax.grad(f)(x)
+        h = jax.hessian(f)(x)
+        assert np.all(np.isfinite(g)) and np.all(np.isfinite(h))
+        assert float(jnp.max(jnp.abs(g))) == 0.0 and float(jnp.max(jnp.abs(h))) == 0.0
+    rate = jax.grad(lambda d: contact.length_rate(d, jnp.ones(3)))(jnp.zeros(3))
+    assert np.all(np.isfinite(rate))
+
+
+@pytest.mark.parametrize("case", ["ideal", "flatness"])
+def test_vector_field_jacobian_finite_where_springs_cross_zero(case):
+    """At the undeformed kinematic state every spring of the ideal joint has exactly zero
+    deflection: the right-hand side and its Jacobian (what the implicit solver uses) and its
+    gradient with respect to every error stay finite."""
+    p = rz.JointParams()
+    errors = rz.PAPER_CASES[case]()
+    z = jnp.zeros(2 * NQ)
+
+    def f(err):
+        return vector_field(0.3, z, make_model(p, err, 15 * rz.DEG))
+
+    jac_z = jax.jacfwd(lambda z_: vector_field(0.3, z_, make_model(p, errors, 15 * rz.DEG)))(z)
+    jac_e = jax.jacrev(f)(errors)
+    assert np.all(np.isfinite(np.asarray(jac_z)))
+    for leaf in jax.tree.leaves(jac_e):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+def test_gradient_through_simulation_is_finite(params):
+    """d(irregularity metric)/d(errors) through diffeqsolve: finite at the ideal joint (where
+    deflection rates cross zero) and with one ball unloaded by a 2 mm cage offset."""
+    settings = rz.SolverSettings(
+        settle_revolutions=0, measure_revolutions=1, samples_per_revolution=32, rtol=1e-5,
+        atol=1e-3, max_steps=4000,
+    )
+    unloaded = rz.Errors(cage_flatness=np.array([2e-3, 0, 0, 0, 0, 0]))
+
+    @jax.jit
+    def value_and_grad(errors):
+        def metric(e):
+            res = rz.simulate(params, e, 15 * rz.DEG, settings, throw=False)
+            return jnp.mean(res.irregularity**2), res.solver_result
+
+        return jax.value_and_grad(metric, has_aux=True)(errors)
+
+    for errors in (rz.Errors(), unloaded):
+        (value, result), grad = value_and_grad(errors)
+        assert bool(result == rz.simulate.__globals__["diffrax"].RESULTS.successful)
+        assert np.isfinite(float(value))
+        leaves = [np.asarray(x) for x in jax.tree.leaves(grad)]
+        assert all(np.all(np.isfinite(x)) for x in leaves)
+        assert max(np.abs(x).max() for x in leaves) > 0  # a real gradient, not all zeros
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"ball_radius": -0.01}, r"ball_radius = -10 mm is out of range"),
+        ({"groove_radius": 5.0}, r"groove_radius = 5000 mm is out of range"),
+        ({"ball_radius": 0.03}, r"ball_radius = 30 mm does not fit"),
+        ({"poisson_ratio": 0.7}, r"poisson_ratio = 0.7 is out of range"),
+        ({"torque": 0.0}, r"torque = 0 N m is out of range"),
+    ],
+)
+def test_bad_params_rejected(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        rz.JointParams(**kwargs)
+
+
+@pytest.mark.parametrize("beta_deg", [-1.0, 20.0, 25.0, float("nan")])
+def test_articulation_outside_range_rejected(beta_deg):
+    with pytest.raises(ValueError, match=r"allowed \[0, 20\) deg"):
+        rz.simulate(beta=beta_deg * rz.DEG)
+
+
+def test_error_arrays_of_wrong_length_rejected():
+    with pytest.raises(ValueError, match=r"cage_flatness must have 6 values.*shape \(5,\)"):
+        rz.Errors(cage_flatness=np.zeros(5))
+    with pytest.raises(ValueError, match=r"non-finite"):
+        rz.Errors(inner_groove_radius=[0, 0, np.nan, 0, 0, 0])
+
+
+def test_solver_failure_is_reported_with_advice(params):
+    """A solver that runs out of steps raises SimulationError naming the case and what to try
+    (same static program as the default apart from max_steps)."""
+    settings = rz.SolverSettings(max_steps=50)
+    with pytest.raises(rz.SimulationError, match=r"beta = 15 deg.*max_steps"):
+        rz.simulate(params, rz.Errors(), 15 * rz.DEG, settings)
