@@ -61,14 +61,14 @@ class SolverSettings(eqx.Module):
         the input angle, so order spectra are exact DFTs).
     """
 
-    rtol: float = 1e-6
-    atol: float = 1e-4
+    rtol: float = 1e-5
+    atol: float = 1e-3
     newton_rtol: float = 1e-2
     newton_atol: float = 1.0
     settle_revolutions: int = eqx.field(static=True, default=1)
     measure_revolutions: int = eqx.field(static=True, default=1)
     samples_per_revolution: int = eqx.field(static=True, default=360)
-    max_steps: int = eqx.field(static=True, default=20_000)
+    max_steps: int = eqx.field(static=True, default=40_000)
     solver: str = eqx.field(static=True, default="kvaerno4")
 
     def __check_init__(self):
@@ -368,7 +368,11 @@ def simulate(
     concrete = not isinstance(beta, jax.core.Tracer)
     if concrete:
         check_beta(beta, params)
-    res = _simulate(params, errors, beta, settings)
+    # Python floats would be static to filter_jit (one compilation per value): make every
+    # numeric leaf an array so one program serves all parameter, error and angle values.
+    as_array = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    params, errors, settings = jax.tree.map(as_array, (params, errors, settings))
+    res = _simulate(params, errors, as_array(beta), settings)
     if throw and concrete and not isinstance(res.irregularity, jax.core.Tracer):
         res.check(f"beta = {float(np.asarray(beta)) / DEG:.4g} deg")
     return res

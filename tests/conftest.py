@@ -9,8 +9,8 @@ import pytest  # noqa: E402
 
 import rzeppa_jax as rz  # noqa: E402
 
-CASES = ("ideal", "flatness", "groove_radius", "groove_inclination")
-BETAS_DEG = (5.0, 10.0, 15.0)
+
+
 
 
 @pytest.fixture(scope="session")

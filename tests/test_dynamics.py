@@ -2,6 +2,7 @@
 analytic load sharing of the ideal joint."""
 
 import jax
+import optimistix as optx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -39,7 +40,7 @@ def test_static_loads_at_zero_articulation_match_analytic_sharing():
     p = rz.JointParams()
     model = make_model(p, rz.Errors(), 0.0)
     z0, result, _ = jax.jit(initial_state)(model)
-    assert bool(result == rz.simulate.__globals__["optx"].RESULTS.successful)
+    assert bool(result == optx.RESULTS.successful)
     q, qd, t = _physical(model, 0.0, z0)
     obs = jax.jit(observe)(model, q, qd, t)
     f_bb = np.asarray(obs.ball_groove_force)

@@ -7,7 +7,8 @@ import pytest
 import rzeppa_jax as rz
 from rzeppa_jax import metrics
 
-from .conftest import BETAS_DEG, CASES
+CASES = ("ideal", "flatness", "groove_radius", "groove_inclination")
+BETAS_DEG = (5.0, 10.0, 15.0)
 
 
 def _amps(res, max_order=60):

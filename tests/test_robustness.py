@@ -1,5 +1,6 @@
 """No NaN (values or gradients), and clear errors for bad input."""
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -63,7 +64,7 @@ def test_gradient_through_simulation_is_finite(params):
 
     for errors in (rz.Errors(), unloaded):
         (value, result), grad = value_and_grad(errors)
-        assert bool(result == rz.simulate.__globals__["diffrax"].RESULTS.successful)
+        assert bool(result == diffrax.RESULTS.successful)
         assert np.isfinite(float(value))
         leaves = [np.asarray(x) for x in jax.tree.leaves(grad)]
         assert all(np.all(np.isfinite(x)) for x in leaves)

@@ -1,0 +1,118 @@
+"""Speed of one simulated revolution: diffrax implicit (default) vs scipy Radau (JAX Jacobian)
+vs diffrax explicit Tsit5 / Dopri8, same model, same initial state, same scaled tolerances.
+
+    python experiments/bench_simulate.py [--repeats 3] [--cases ideal,flatness]
+
+Prints compile time, median run time per revolution, steps, and the max error of the
+irregularity over the revolution against a tight Kvaerno5 reference (rtol 1e-9), and the ratios
+to the default.  Medians, because this machine is shared and noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.integrate
+
+import rzeppa_jax as rz
+from rzeppa_jax.dynamics import NQ, make_model
+from rzeppa_jax.simulate import SOLVERS, STATE_SCALE, initial_state, vector_field
+
+REV = 2 * np.pi
+TS = np.linspace(0.0, REV, 73)
+
+
+def diffrax_run(model, z0, settings):
+    solver = SOLVERS[settings.solver](settings)
+
+    @jax.jit
+    def run(model, z0):
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(vector_field), solver, 0.0, REV, 1e-3, z0, args=model,
+            saveat=diffrax.SaveAt(ts=jnp.asarray(TS)),
+            stepsize_controller=diffrax.PIDController(
+                rtol=settings.rtol, atol=settings.atol, pcoeff=0.3, icoeff=0.4),
+            max_steps=settings.max_steps, throw=False,
+        )
+        return STATE_SCALE * sol.ys[:, NQ], sol.stats["num_steps"], sol.result
+
+    return run
+
+
+def timed(fn, repeats):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        runs.append(time.perf_counter() - t0)
+    med = statistics.median(runs)
+    return out, max(first - med, 0.0), med
+
+
+def scipy_radau(model, z0, rtol, atol):
+    f = jax.jit(lambda th, z: vector_field(th, z, model))
+    jac = jax.jit(jax.jacfwd(lambda th, z: vector_field(th, z, model), argnums=1))
+    f(0.0, z0), jac(0.0, z0)  # compile outside the timing of the solve
+
+    def run():
+        sol = scipy.integrate.solve_ivp(
+            lambda th, z: np.asarray(f(th, z)), (0.0, REV), np.asarray(z0), method="Radau",
+            t_eval=TS, rtol=rtol, atol=atol, jac=lambda th, z: np.asarray(jac(th, z)),
+        )
+        return STATE_SCALE * sol.y[NQ], sol.nfev, sol.status
+
+    return run
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--cases", default="ideal,flatness")
+    ap.add_argument("--beta", type=float, default=15.0)
+    ap.add_argument("--no-scipy", action="store_true")
+    args = ap.parse_args()
+    params = rz.JointParams()
+    default = rz.SolverSettings()
+    for case in args.cases.split(","):
+        model = make_model(params, rz.PAPER_CASES[case](), args.beta * rz.DEG)
+        z0, _, _ = jax.jit(initial_state)(model)
+        ref_settings = rz.SolverSettings(rtol=1e-9, atol=1e-7, solver="kvaerno5",
+                                         max_steps=200_000)
+        (r_ref, _, _) = jax.block_until_ready(diffrax_run(model, z0, ref_settings)(model, z0))
+        rows = []
+        for name, st in [
+            ("diffrax Kvaerno4 (default)", default),
+            ("diffrax Kvaerno5", rz.SolverSettings(solver="kvaerno5", max_steps=50_000)),
+            ("diffrax Tsit5 (explicit)", rz.SolverSettings(solver="tsit5", max_steps=100_000)),
+            ("diffrax Dopri8 (explicit)", rz.SolverSettings(solver="dopri8", max_steps=100_000)),
+        ]:
+            run = diffrax_run(model, z0, st)
+            (r, steps, res), comp, med = timed(lambda: run(model, z0), args.repeats)
+            rows.append((name, comp, med, int(steps), float(np.max(np.abs(r - r_ref)))))
+        if not args.no_scipy:
+            run = scipy_radau(model, z0, default.rtol, default.atol)
+            t0 = time.perf_counter()
+            r, nfev, status = run()
+            med = time.perf_counter() - t0  # one run: it is slow
+            rows.append(("scipy Radau + JAX Jacobian", float("nan"), med, int(nfev),
+                         float(np.max(np.abs(r - r_ref)))))
+        base = rows[0][2]
+        print(f"\n{case} joint, beta = {args.beta:g} deg, one revolution "
+              f"(rtol {default.rtol:g}, atol {default.atol:g} in 1 urad units)")
+        print(f"{'method':30s} {'compile s':>9s} {'run s/rev':>9s} {'x default':>9s} "
+              f"{'steps/nfev':>10s} {'max |dr|':>9s}")
+        for name, comp, med, steps, err in rows:
+            print(f"{name:30s} {comp:9.1f} {med:9.3f} {med / base:9.2f} {steps:10d} {err:9.1e}")
+
+
+if __name__ == "__main__":
+    main()

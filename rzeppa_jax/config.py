@@ -1,0 +1,264 @@
+"""Study configuration: TOML in engineering units (mm, deg, rpm, N m) <-> SI pytrees.
+
+The only module besides the CLI that knows engineering units.  Every key is validated with a
+one-line message naming the key, the value and what is allowed; unknown keys are rejected with
+a suggestion.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FIELDS as ERROR_FIELDS
+from .errors import N_BALLS, PAPER_CASES, Errors
+from .params import _RANGES, DEG, MM, RPM, CageSupport, JointParams
+from .simulate import SOLVERS, SolverSettings
+
+
+class ConfigError(ValueError):
+    """A configuration value or key that cannot be used (message is one line)."""
+
+
+# [joint] key -> (JointParams field or None for beta, SI factor, unit, default in units)
+JOINT_KEYS = {
+    "articulation_deg": (None, DEG, "deg", 15.0),
+    "groove_radius_mm": ("groove_radius", MM, "mm", 45.0),
+    "groove_inclination_deg": ("groove_inclination", DEG, "deg", 10.0),
+    "ball_radius_mm": ("ball_radius", MM, "mm", 10.0),
+    "youngs_modulus_GPa": ("youngs_modulus", 1e9, "GPa", 206.0),
+    "poisson_ratio": ("poisson_ratio", 1.0, "-", 0.3),
+    "speed_rpm": ("omega_in", RPM, "rpm", 1000.0),
+    "torque_Nm": ("torque", 1.0, "N m", 50.0),
+    "pressure_angle_deg": ("pressure_angle", DEG, "deg", 45.0),
+    "lambda_ball_groove": ("lambda_ball_groove", 1.0, "-", 0.288),
+    "lambda_ball_cage": ("lambda_ball_cage", 1.0, "-", 1.040),
+    "density_kg_m3": ("density", 1.0, "kg/m^3", 7850.0),
+    "outer_inertia_kg_m2": ("outer_inertia", 1.0, "kg m^2", 2e-3),
+    "cage_mass_kg": ("cage_mass", 1.0, "kg", 0.25),
+    "damping_ratio": ("damping_ratio", 1.0, "-", 0.05),
+}
+JOINT_DOC = {
+    "articulation_deg": "articulation angle beta, 0 <= beta < 2 x groove inclination",
+    "groove_radius_mm": "radius of the groove medial circles (ball-centre circle), Table 1",
+    "groove_inclination_deg": "inclination gamma of the groove planes to the ring axis, Table 1",
+    "ball_radius_mm": "ball radius, Table 1",
+    "youngs_modulus_GPa": "Young's modulus of all parts, Table 1",
+    "poisson_ratio": "Poisson's ratio, Table 1",
+    "speed_rpm": "driven inner-ring speed, Table 1",
+    "torque_Nm": "resisting torque on the outer ring, Table 1",
+    "pressure_angle_deg": "ball-groove pressure angle alpha, eqs 5-6 (not in the paper)",
+    "lambda_ball_groove": "Hertz coefficient lambda, ball-groove (eq. 2)",
+    "lambda_ball_cage": "Hertz coefficient lambda, ball-cage (eq. 7)",
+    "density_kg_m3": "ball density (half-ball mass = half the ball's)",
+    "outer_inertia_kg_m2": "outer-ring polar inertia (not in the paper)",
+    "cage_mass_kg": "cage mass, thin ring at the groove radius (not in the paper)",
+    "damping_ratio": "damping as a fraction of critical, eq. 8",
+    "cage_support": '"free" (tilts about O) or "bisector" (held on the bisector plane)',
+}
+ERROR_KEYS = {
+    "cage_flatness_mm": ("cage_flatness", MM, "mm", 5.0),
+    "inner_groove_radius_mm": ("inner_groove_radius", MM, "mm", 5.0),
+    "outer_groove_radius_mm": ("outer_groove_radius", MM, "mm", 5.0),
+    "inner_groove_inclination_deg": ("inner_groove_inclination", DEG, "deg", 5.0),
+    "outer_groove_inclination_deg": ("outer_groove_inclination", DEG, "deg", 5.0),
+}
+SOLVER_KEYS = {
+    "method": str,
+    "rtol": float,
+    "atol": float,
+    "newton_rtol": float,
+    "newton_atol": float,
+    "settle_revolutions": int,
+    "measure_revolutions": int,
+    "samples_per_revolution": int,
+    "max_steps": int,
+}
+SECTIONS = {
+    "joint": set(JOINT_KEYS) | {"cage_support"},
+    "errors": set(ERROR_KEYS) | {"case"},
+    "solver": set(SOLVER_KEYS),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A resolved study: SI pytrees plus the resolved config (engineering units) it came from."""
+
+    params: JointParams
+    errors: Errors
+    beta: float  # rad
+    settings: SolverSettings
+    case: str
+    resolved: dict
+
+
+def _suggest(key, allowed):
+    m = difflib.get_close_matches(key, sorted(allowed), n=1)
+    return f"; did you mean '{m[0]}'?" if m else f"; allowed: {', '.join(sorted(allowed))}"
+
+
+def _number(section, key, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"[{section}] {key} = {value!r}: expected a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(f"[{section}] {key} = {value!r}: expected a finite number")
+    return v
+
+
+def _check_unknown(raw: dict):
+    for section, body in raw.items():
+        if section not in SECTIONS:
+            raise ConfigError(f"unknown section [{section}]{_suggest(section, SECTIONS)}")
+        if not isinstance(body, dict):
+            raise ConfigError(f"[{section}] must be a table of keys, got {body!r}")
+        for key in body:
+            if key not in SECTIONS[section]:
+                raise ConfigError(
+                    f"unknown key [{section}] {key}{_suggest(key, SECTIONS[section])}"
+                )
+
+
+def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
+    """Validate a config dict (as read from TOML) with flag overrides {section: {key: v}}."""
+    raw = {} if raw is None else raw
+    if not isinstance(raw, dict):
+        raise ConfigError(f"configuration must be a table, got {type(raw).__name__}")
+    merged = {s: dict(raw.get(s, {}) or {}) if isinstance(raw.get(s, {}), dict) else raw[s]
+              for s in raw}
+    for s, body in (overrides or {}).items():
+        merged.setdefault(s, {})
+        merged[s].update({k: v for k, v in body.items() if v is not None})
+    _check_unknown(merged)
+    joint = merged.get("joint", {})
+    errs = merged.get("errors", {})
+    solver = merged.get("solver", {})
+
+    # --- joint
+    kwargs, resolved_joint = {}, {}
+    for key, (field, fac, unit, default) in JOINT_KEYS.items():
+        v = _number("joint", key, joint.get(key, default))
+        resolved_joint[key] = v
+        if field is not None:
+            lo, hi, lo_incl, _, disp = _RANGES[field]
+            si = v * fac
+            ok = (si >= lo if lo_incl else si > lo) and si < hi
+            if not ok:
+                b = "[" if lo_incl else "("
+                raise ConfigError(
+                    f"[joint] {key} = {v:g} is out of range; allowed {b}{lo * disp:g}, "
+                    f"{hi * disp:g}) {unit}"
+                )
+            kwargs[field] = si
+    support = joint.get("cage_support", "free")
+    allowed_support = [c.value for c in CageSupport]
+    if support not in allowed_support:
+        raise ConfigError(
+            f"[joint] cage_support = {support!r}; allowed: {', '.join(allowed_support)}"
+        )
+    resolved_joint["cage_support"] = support
+    try:
+        params = JointParams(**kwargs, cage_support=CageSupport(support))
+    except ValueError as e:
+        raise ConfigError(f"[joint] {e}") from None
+    beta_deg = resolved_joint["articulation_deg"]
+    gamma2 = 2.0 * resolved_joint["groove_inclination_deg"]
+    if not 0.0 <= beta_deg < gamma2:
+        raise ConfigError(
+            f"[joint] articulation_deg = {beta_deg:g} is out of range; allowed [0, {gamma2:g}) "
+            "deg (2 x groove_inclination_deg: there the grooves become tangent)"
+        )
+
+    # --- errors: optional preset case, then explicit arrays override it
+    case = errs.get("case", "ideal")
+    if case not in PAPER_CASES:
+        raise ConfigError(f"[errors] case = {case!r}; allowed: {', '.join(PAPER_CASES)}")
+    base = PAPER_CASES[case]()
+    values, resolved_err = {}, {"case": case}
+    for key, (field, fac, unit, limit) in ERROR_KEYS.items():
+        if key in errs:
+            v = errs[key]
+            if not isinstance(v, (list, tuple)) or len(v) != N_BALLS:
+                raise ConfigError(
+                    f"[errors] {key} = {v!r}: expected a list of {N_BALLS} numbers "
+                    "(one per window/groove, j = 0..5 at j x 60 deg)"
+                )
+            arr = np.array([_number("errors", key, x) for x in v])
+            if np.any(np.abs(arr) > limit):
+                raise ConfigError(
+                    f"[errors] {key} = {arr.tolist()} is out of range; allowed "
+                    f"[-{limit:g}, {limit:g}] {unit} per entry"
+                )
+            values[field] = arr * fac
+        else:
+            values[field] = np.asarray(getattr(base, field))
+        resolved_err[key] = (np.asarray(values[field]) / fac).tolist()
+    errors = Errors(**{f: values[f] for f in ERROR_FIELDS})
+    if case != "ideal" and any(k in errs for k in ERROR_KEYS):
+        case = "custom"
+
+    # --- solver
+    defaults = SolverSettings()
+    skw, resolved_solver = {}, {}
+    for key, typ in SOLVER_KEYS.items():
+        name = "solver" if key == "method" else key
+        v = solver.get(key, getattr(defaults, name))
+        if typ is str:
+            if v not in SOLVERS:
+                raise ConfigError(f"[solver] {key} = {v!r}; allowed: {', '.join(sorted(SOLVERS))}")
+        elif typ is int:
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"[solver] {key} = {v!r}: expected an integer")
+        else:
+            v = _number("solver", key, v)
+        skw[name] = v
+        resolved_solver[key] = v
+    try:
+        settings = SolverSettings(**skw)
+    except ValueError as e:
+        raise ConfigError(f"[solver] {e}") from None
+
+    resolved = {"joint": resolved_joint, "errors": resolved_err, "solver": resolved_solver}
+    return Study(params, errors, beta_deg * DEG, settings, case if errs else "ideal", resolved)
+
+
+def load(path: str | Path | None, overrides: dict | None = None) -> Study:
+    """Read a TOML study file (or none) and apply flag overrides."""
+    raw = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"config file {str(path)!r} does not exist")
+        try:
+            raw = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+    return resolve(raw, overrides)
+
+
+def template() -> str:
+    """A commented TOML template holding every parameter with its unit and default."""
+    lines = ["# rzeppa_jax study configuration (engineering units; SI inside)", "", "[joint]"]
+    for key, (_, _, unit, default) in JOINT_KEYS.items():
+        lines.append(f"{key} = {default!r:<10} # [{unit}] {JOINT_DOC[key]}")
+    lines.append(f'cage_support = "free"      # {JOINT_DOC["cage_support"]}')
+    lines += [
+        "",
+        "[errors]",
+        '# case = "flatness"   # preset: ideal | flatness | groove_radius | groove_inclination',
+        "# one value per cage window / groove j = 0..5 (at j x 60 deg); explicit lists override",
+    ]
+    for key, (_, _, unit, limit) in ERROR_KEYS.items():
+        lines.append(f"{key} = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # [{unit}], |value| <= {limit:g}")
+    d = SolverSettings()
+    lines += ["", "[solver]"]
+    for key in SOLVER_KEYS:
+        v = getattr(d, "solver" if key == "method" else key)
+        lines.append(f"{key} = {v!r}" if not isinstance(v, str) else f'{key} = "{v}"')
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,66 @@
+"""The command line: a real run writes what it promises; bad input exits 2 with one line."""
+
+import json
+
+import pytest
+
+from rzeppa_jax import cli, config
+
+
+def test_simulate_writes_summary_and_figure(tmp_path, runs):
+    runs("ideal", 0.0)  # compiled program shared with the physics tests
+    cfg = tmp_path / "study.toml"
+    cfg.write_text("[joint]\narticulation_deg = 0.0\n[errors]\ncase = \"ideal\"\n")
+    out = tmp_path / "out"
+    assert cli.main(["simulate", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    for key in [
+        "beta_deg", "ripple_peak_to_peak", "ripple_harmonics", "omega_out_mean_rpm",
+        "input_torque_mean_Nm", "inner_moment_inplane_mean_Nm", "outer_moment_inplane_mean_Nm",
+        "compile_time_s", "run_time_s", "solver_steps",
+    ]:
+        assert key in s
+    assert len(s["ripple_harmonics"]) == 13  # orders 0..12
+    # beta = 0: rigid rotation at 1000 rpm, full torque through, no secondary moment
+    assert abs(s["omega_out_mean_rpm"] - 1000.0) < 1e-6
+    assert abs(s["input_torque_mean_Nm"] - 50.0) < 1e-3
+    assert abs(s["inner_moment_inplane_mean_Nm"]) < 1e-6
+    assert (out / "revolution.png").stat().st_size > 10_000
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["joint"]["articulation_deg"] == 0.0
+    # never silently overwrite a run
+    assert cli.main(["simulate", "--config", str(cfg), "--out", str(out), "--quiet"]) == 2
+
+
+@pytest.mark.parametrize(
+    "toml, message",
+    [
+        ("[joint]\narticulaton_deg = 5\n", "did you mean 'articulation_deg'"),
+        ("[joint]\narticulation_deg = 22\n", "articulation_deg = 22 is out of range; allowed [0, 20)"),
+        ("[joint]\nball_radius_mm = -4\n", "ball_radius_mm = -4 is out of range"),
+        ("[errors]\ncage_flatness_mm = [0.1, 0.2]\n", "expected a list of 6 numbers"),
+        ("[errors]\ninner_groove_radius_mm = [9, 0, 0, 0, 0, 0]\n", "allowed [-5, 5] mm"),
+        ("[solver]\nmethod = \"euler\"\n", "allowed: dopri8"),
+        ("[jiont]\n", "unknown section [jiont]; did you mean 'joint'"),
+        ("[joint\n", "is not valid TOML"),
+    ],
+)
+def test_bad_config_exits_2_with_one_line(tmp_path, capsys, toml, message):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(toml)
+    code = cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert message in err
+    assert "\n" not in err and "Traceback" not in err
+
+
+def test_init_config_template_round_trips(capsys):
+    assert cli.main(["init-config"]) == 0
+    text = capsys.readouterr().out
+    import tomllib
+
+    study = config.resolve(tomllib.loads(text))
+    assert study.case == "ideal"
+    assert abs(study.beta - 15.0 * 3.141592653589793 / 180) < 1e-15
+    assert float(study.params.torque) == 50.0
