@@ -171,10 +171,46 @@ def _cage_mass_bias(model: Model, c, cd):
 
 def accelerations(model: Model, q, qd, t):
     """q_ddot from the hand-structured equations of motion M(q) q_ddot = Q - b(q, q_dot)."""
+    return _accelerations(model, q, qd, t)[0]
+
+
+def accelerations_and_powers(model: Model, q, qd, t):
+    """q_ddot and the power flows (input, output, dissipated) [W] at one instant.
+
+    Input power is omega_in times the driving torque, computed from the groove reactions on
+    the inner half-balls (m a - F_springs, in the ring frame); the work-energy balance
+    dE/dt = P_in - P_out - P_diss is then an independent check of the equations of motion.
+    """
+    p = model.params
+    qdd, x, v, f = _accelerations(model, q, qd, t)
+    omega = p.omega_in
+    u, ud, udd = q[U_IN], qd[U_IN], qdd[U_IN]
+    pt = model.inner.point(u)
+    tg = model.inner.tangent(u)
+    zx = lambda w: jnp.stack([-w[:, 1], w[:, 0], jnp.zeros_like(w[:, 0])], -1)  # noqa: E731
+    a_ring = (
+        tg * udd[:, None]
+        - pt * (ud**2)[:, None]
+        + 2.0 * omega * zx(tg) * ud[:, None]
+        + omega**2 * zx(zx(pt))
+    )
+    f_ring = f[0] @ rot_z(omega * t)  # world -> inner-ring frame
+    load = f_ring - p.half_ball_mass * a_ring
+    torque_in = -jnp.sum(pt[:, 0] * load[:, 1] - pt[:, 1] * load[:, 0])
+    p_in = torque_in * omega
+    p_out = p.torque * (omega + qd[TWIST])
+    return qdd, p_in, p_out, dissipation_power(model, x, v)
+
+
+def _accelerations(model: Model, q, qd, t):
     p = model.params
     mh = p.half_ball_mass
     omega = p.omega_in
-    gen = generalized_forces(model, q, qd, t)
+    (x, v) = velocities(model, q, qd, t)
+    f = cartesian_forces(model, x, v)
+    _, vjp = jax.vjp(lambda q_: positions(model, q_, t), q)
+    (gen,) = vjp(f)
+    gen = gen.at[TWIST].add(-p.torque)
 
     # inner half-balls: ring turning at constant omega about z (ring-frame Kane equations);
     # m R^2 u_dd + m omega^2 T_z P_z = Q  (T = dP/du, T.P = 0 on a circle)
@@ -206,7 +242,7 @@ def accelerations(model: Model, q, qd, t):
         cdd = jnp.linalg.solve(m_c, gen[CAGE] - b_c)
     else:
         cdd = jnp.zeros(2)
-    return jnp.concatenate([tdd[None], cdd, udd_in, udd_out])
+    return jnp.concatenate([tdd[None], cdd, udd_in, udd_out]), x, v, f
 
 
 def lagrangian_accelerations(model: Model, q, qd, t):

@@ -96,20 +96,17 @@ def secondary_torque(input_torque, beta):
 
 
 def energy_balance(result):
-    """Mean powers over the measured revolutions: (input - output, dissipation, dE/dt).
+    """Mean powers over the measured revolutions: (input - output, dissipation, dE/dt) [W].
 
     Over a steady revolution input - output = dissipation + (E_end - E_start) / duration.
-    Trapezoid on the uniform grid (spectrally accurate for periodic signals).
+    The work integrals are accumulated by the integrator itself (adaptive quadrature of the
+    power flows, see ``simulate.augmented_vector_field``); E is kinetic + potential energy
+    evaluated from the state at both ends.
     """
-    o = result.obs
     duration = result.t[-1] - result.t[0]
-
-    def avg(x):
-        return jnp.trapezoid(x, result.t) / duration
-
-    net = avg(o.input_power - o.output_power)
-    diss = avg(o.dissipation)
-    de = (o.energy[-1] - o.energy[0]) / duration
+    net = (result.net_work[-1] - result.net_work[0]) / duration
+    diss = (result.dissipated_energy[-1] - result.dissipated_energy[0]) / duration
+    de = (result.obs.energy[-1] - result.obs.energy[0]) / duration
     return net, diss, de
 
 

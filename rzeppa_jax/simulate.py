@@ -29,12 +29,22 @@ import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from ._x64 import require_x64
-from .dynamics import CAGE, NQ, TWIST, Model, Observables, accelerations, make_model, observe
+from .dynamics import (
+    CAGE,
+    NQ,
+    TWIST,
+    Model,
+    Observables,
+    accelerations_and_powers,
+    make_model,
+    observe,
+)
 from .errors import Errors
 from .geometry import kinematic_u_derivatives
 from .params import DEG, CageSupport, JointParams
 
 STATE_SCALE = 1e-6  # rad per unit of state
+ENERGY_SCALE = 1e-6  # J per unit of the work accounts
 
 
 class SimulationError(RuntimeError):
@@ -119,6 +129,8 @@ class SimulationResult(eqx.Module):
     theta_in: Float[Array, " n"]  # input angle [rad]
     irregularity: Float[Array, " n"]  # omega_o / omega_in - 1
     obs: Observables  # every field with a leading time axis
+    net_work: Float[Array, " n"]  # integral of (P_in - P_out) dt from the start [J]
+    dissipated_energy: Float[Array, " n"]  # integral of P_diss dt from the start [J]
     initial_residual: Float[Array, ""]  # max |acceleration residual| of the t = 0 equilibrium
     num_steps: Int[Array, ""]
     num_accepted_steps: Int[Array, ""]
@@ -168,21 +180,35 @@ def _physical(model: Model, theta, z):
     omega = model.params.omega_in
     qk, dqk, _ = _kinematic_reference(model, theta)
     q = qk + STATE_SCALE * z[:NQ]
-    qd = omega * (dqk + STATE_SCALE * z[NQ:])
+    qd = omega * (dqk + STATE_SCALE * z[NQ : 2 * NQ])
     return q, qd, theta / omega
 
 
 def vector_field(theta, z, model: Model):
     """dz/dtheta of the scaled relative state (pure; parameters travel in ``model``)."""
+    return _vector_field(theta, z, model)[0]
+
+
+def _vector_field(theta, z, model: Model):
     omega = model.params.omega_in
     qk, dqk, ddqk = _kinematic_reference(model, theta)
     q = qk + STATE_SCALE * z[:NQ]
-    qd = omega * (dqk + STATE_SCALE * z[NQ:])
-    qdd = accelerations(model, q, qd, theta / omega)
+    qd = omega * (dqk + STATE_SCALE * z[NQ : 2 * NQ])
+    qdd, p_in, p_out, p_diss = accelerations_and_powers(model, q, qd, theta / omega)
     zvel_dot = (qdd / omega**2 - ddqk) / STATE_SCALE
     if model.params.cage_support is CageSupport.BISECTOR:
         zvel_dot = zvel_dot.at[CAGE].set(0.0)
-    return jnp.concatenate([z[NQ:], zvel_dot])
+    return jnp.concatenate([z[NQ : 2 * NQ], zvel_dot]), (p_in, p_out, p_diss)
+
+
+def augmented_vector_field(theta, y, model: Model):
+    """State plus two work accounts integrated by the solver itself (in ENERGY_SCALE units):
+    net work in minus out, and energy dissipated.  Adaptive quadrature is exact where a
+    trapezoid on the output grid is not: loads that unload balls have sharp features."""
+    dz, (p_in, p_out, p_diss) = _vector_field(theta, y[: 2 * NQ], model)
+    omega = model.params.omega_in
+    works = jnp.stack([p_in - p_out, p_diss]) / (omega * ENERGY_SCALE)
+    return jnp.concatenate([dz, works])
 
 
 def _equilibrium_residual(zpos, args):
@@ -286,12 +312,12 @@ def _simulate(params: JointParams, errors: Errors, beta, settings: SolverSetting
 
     solver = SOLVERS[settings.solver](settings)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field),
+        diffrax.ODETerm(augmented_vector_field),
         solver,
         t0=0.0,
         t1=th_end,
         dt0=1e-3,
-        y0=z0,
+        y0=jnp.concatenate([z0, jnp.zeros(2)]),
         args=model,
         saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=diffrax.PIDController(
@@ -305,13 +331,15 @@ def _simulate(params: JointParams, errors: Errors, beta, settings: SolverSetting
         q, qd, t = _physical(model, theta, z)
         return observe(model, q, qd, t)
 
-    obs = jax.vmap(obs_at)(sol.ts, sol.ys)
+    obs = jax.vmap(obs_at)(sol.ts, sol.ys[:, : 2 * NQ])
     return SimulationResult(
         beta=beta,
         t=sol.ts / params.omega_in,
         theta_in=sol.ts,
         irregularity=STATE_SCALE * sol.ys[:, NQ + TWIST],
         obs=obs,
+        net_work=ENERGY_SCALE * sol.ys[:, 2 * NQ],
+        dissipated_energy=ENERGY_SCALE * sol.ys[:, 2 * NQ + 1],
         initial_residual=residual,
         num_steps=sol.stats["num_steps"],
         num_accepted_steps=sol.stats["num_accepted_steps"],
