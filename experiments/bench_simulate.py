@@ -4,7 +4,7 @@ vs diffrax explicit Tsit5 / Dopri8, same model, same initial state, same scaled 
     python experiments/bench_simulate.py [--repeats 3] [--cases ideal,flatness]
 
 Prints compile time, median run time per revolution, steps, and the max error of the
-irregularity over the revolution against a tight Kvaerno5 reference (rtol 1e-9), and the ratios
+irregularity over the revolution against a tight Tsit5 reference (rtol 1e-10), and the ratios
 to the default.  Medians, because this machine is shared and noisy.
 """
 
@@ -85,13 +85,12 @@ def main():
     for case in args.cases.split(","):
         model = make_model(params, rz.PAPER_CASES[case](), args.beta * rz.DEG)
         z0, _, _ = jax.jit(initial_state)(model)
-        ref_settings = rz.SolverSettings(rtol=1e-9, atol=1e-7, solver="kvaerno5",
-                                         max_steps=200_000)
+        ref_settings = rz.SolverSettings(rtol=1e-10, atol=1e-8, solver="tsit5",
+                                         max_steps=400_000)
         (r_ref, _, _) = jax.block_until_ready(diffrax_run(model, z0, ref_settings)(model, z0))
         rows = []
         for name, st in [
             ("diffrax Kvaerno4 (default)", default),
-            ("diffrax Kvaerno5", rz.SolverSettings(solver="kvaerno5", max_steps=50_000)),
             ("diffrax Tsit5 (explicit)", rz.SolverSettings(solver="tsit5", max_steps=100_000)),
             ("diffrax Dopri8 (explicit)", rz.SolverSettings(solver="dopri8", max_steps=100_000)),
         ]:

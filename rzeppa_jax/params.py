@@ -100,9 +100,10 @@ class JointParams(eqx.Module):
             ok_lo = v >= lo if lo_incl else v > lo
             if not (math.isfinite(v) and ok_lo and v < hi):
                 bracket = "[" if lo_incl else "("
+                u = "" if unit == "-" else f" {unit}"
                 raise ValueError(
-                    f"JointParams.{name} = {v * fac:.6g} {unit} is out of range; allowed "
-                    f"{bracket}{lo * fac:.6g}, {hi * fac:.6g}) {unit}"
+                    f"JointParams.{name} = {v * fac:.6g}{u} is out of range; allowed "
+                    f"{bracket}{lo * fac:.6g}, {hi * fac:.6g}){u}"
                 )
         rb, rg = _concrete(self.ball_radius), _concrete(self.groove_radius)
         if rb is not None and rg is not None and not rb < 0.5 * rg:

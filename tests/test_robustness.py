@@ -47,28 +47,31 @@ def test_vector_field_jacobian_finite_where_springs_cross_zero(case):
 
 def test_gradient_through_simulation_is_finite(params):
     """d(irregularity metric)/d(errors) through diffeqsolve: finite at the ideal joint (where
-    deflection rates cross zero) and with one ball unloaded by a 2 mm cage offset."""
+    deflection rates of the unloaded start cross zero) and for the paper's inclination error,
+    under which ball-ball forces fall to a few newtons (a ball almost fully unloads, measured
+    ~2 N against 188 N nominal).  Explicit Tsit5 keeps this test's compile short; the model
+    functions differentiated are the same for every solver."""
     settings = rz.SolverSettings(
-        settle_revolutions=0, measure_revolutions=1, samples_per_revolution=32, rtol=1e-5,
-        atol=1e-3, max_steps=4000,
+        settle_revolutions=0, measure_revolutions=1, samples_per_revolution=32, solver="tsit5",
+        max_steps=20_000,
     )
-    unloaded = rz.Errors(cage_flatness=np.array([2e-3, 0, 0, 0, 0, 0]))
 
     @jax.jit
     def value_and_grad(errors):
         def metric(e):
             res = rz.simulate(params, e, 15 * rz.DEG, settings, throw=False)
-            return jnp.mean(res.irregularity**2), res.solver_result
+            return jnp.mean(res.irregularity**2), (res.solver_result, res.obs.ball_groove_force)
 
         return jax.value_and_grad(metric, has_aux=True)(errors)
 
-    for errors in (rz.Errors(), unloaded):
-        (value, result), grad = value_and_grad(errors)
+    for errors in (rz.Errors(), rz.paper_groove_inclination()):
+        (value, (result, f_bb)), grad = value_and_grad(errors)
         assert bool(result == diffrax.RESULTS.successful)
         assert np.isfinite(float(value))
         leaves = [np.asarray(x) for x in jax.tree.leaves(grad)]
         assert all(np.all(np.isfinite(x)) for x in leaves)
         assert max(np.abs(x).max() for x in leaves) > 0  # a real gradient, not all zeros
+    assert float(jnp.min(f_bb)) < 0.1 * float(params.nominal_ball_groove_load)  # unloading
 
 
 @pytest.mark.parametrize(
