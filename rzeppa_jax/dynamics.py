@@ -149,12 +149,14 @@ def kinetic_energy(model: Model, q, qd, t):
 
 # ----------------------------------------------------------------------------- forces
 def generalized_forces(model: Model, q, qd, t):
-    """Q = J^T F of springs and dampers, plus the resisting torque -T on the twist."""
+    """Q = J^T F of springs and dampers, plus the resisting torque -T on the twist.
+
+    Returns (Q, positions, velocities, Cartesian forces) so callers reuse them."""
     (x, v) = velocities(model, q, qd, t)
     f = cartesian_forces(model, x, v)
     _, vjp = jax.vjp(lambda q_: positions(model, q_, t), q)
     (gen,) = vjp(f)
-    return gen.at[TWIST].add(-model.params.torque)
+    return gen.at[TWIST].add(-model.params.torque), x, v, f
 
 
 def _cage_mass_bias(model: Model, c, cd):
@@ -206,11 +208,7 @@ def _accelerations(model: Model, q, qd, t):
     p = model.params
     mh = p.half_ball_mass
     omega = p.omega_in
-    (x, v) = velocities(model, q, qd, t)
-    f = cartesian_forces(model, x, v)
-    _, vjp = jax.vjp(lambda q_: positions(model, q_, t), q)
-    (gen,) = vjp(f)
-    gen = gen.at[TWIST].add(-p.torque)
+    gen, x, v, f = generalized_forces(model, q, qd, t)
 
     # inner half-balls: ring turning at constant omega about z (ring-frame Kane equations);
     # m R^2 u_dd + m omega^2 T_z P_z = Q  (T = dP/du, T.P = 0 on a circle)
