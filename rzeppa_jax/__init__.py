@@ -17,6 +17,10 @@ from .params import MM as MM
 from .params import RPM as RPM
 from .params import CageSupport as CageSupport
 from .params import JointParams as JointParams
+from .quasistatic import QuasiStaticSettings as QuasiStaticSettings
+from .quasistatic import equilibrium as equilibrium
+from .quasistatic import quasistatic as quasistatic
+from .simulate import Method as Method
 from .simulate import SimulationError as SimulationError
 from .simulate import SimulationResult as SimulationResult
 from .simulate import SolverSettings as SolverSettings

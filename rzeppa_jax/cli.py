@@ -76,6 +76,7 @@ def summarize(result, params, compile_s: float, run_s: float) -> dict:
         "ball_cage_force_max_N": float(np.max(np.abs(np.asarray(result.obs.ball_cage_force)))),
         "compile_time_s": compile_s,
         "run_time_s": run_s,
+        "method": result.method,
         "solver_steps": int(result.num_steps),
         "solver_rejected_steps": int(result.num_rejected_steps),
     }
@@ -113,6 +114,7 @@ def cmd_simulate(args) -> int:
         "errors": {"case": args.case},
         "solver": {
             "method": args.method,
+            "integrator": args.solver,
             "measure_revolutions": args.revolutions,
             "settle_revolutions": args.settle,
         },
@@ -124,6 +126,8 @@ def cmd_simulate(args) -> int:
         return _fail(str(e))
     t0 = time.perf_counter()
     label = f"{study.case} joint, beta = {study.beta / DEG:g} deg"
+    if study.resolved["solver"]["method"] != "dynamic":
+        label += f" ({study.resolved['solver']['method']})"
     if not args.quiet:
         print(f"rzeppa: simulating {label} (first call compiles, ~1 min) ...", file=sys.stderr)
     try:
@@ -167,6 +171,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from .errors import PAPER_CASES
+    from .config import METHODS
     from .simulate import SOLVERS
 
     p = _Parser(prog="rzeppa", description="Rzeppa CV-joint simulator with manufacturing errors")
@@ -178,7 +183,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--torque", type=float, help="resisting torque [N m] (default 50)")
     s.add_argument("--speed", type=float, help="input speed [rpm] (default 1000)")
     s.add_argument("--cage", choices=["free", "bisector"], help="cage support variant")
-    s.add_argument("--method", choices=sorted(SOLVERS), help="integrator (default kvaerno4)")
+    s.add_argument(
+        "--method", choices=METHODS,
+        help="solution path: dynamic time integration (default) or the quasistatic "
+        "equilibrium sweep (~50x faster, same summary keys)",
+    )
+    s.add_argument("--solver", choices=sorted(SOLVERS), help="dynamic integrator (default kvaerno4)")
     s.add_argument("--revolutions", type=int, help="measured revolutions (default 1)")
     s.add_argument("--settle", type=int, help="revolutions discarded first (default 1)")
     s.add_argument("--out", default="results/simulate", help="output folder")

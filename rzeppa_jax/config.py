@@ -18,7 +18,8 @@ import numpy as np
 from .errors import FIELDS as ERROR_FIELDS
 from .errors import N_BALLS, PAPER_CASES, Errors
 from .params import _RANGES, DEG, MM, RPM, CageSupport, JointParams
-from .simulate import SOLVERS, SolverSettings
+from .quasistatic import QuasiStaticSettings
+from .simulate import SOLVERS, Method, SolverSettings
 
 
 class ConfigError(ValueError):
@@ -69,16 +70,19 @@ ERROR_KEYS = {
     "outer_groove_inclination_deg": ("outer_groove_inclination", DEG, "deg", 5.0),
 }
 SOLVER_KEYS = {
-    "method": str,
-    "rtol": float,
+    "method": str,  # solution path: dynamic | quasistatic
+    "integrator": str,  # dynamic only
+    "rtol": float,  # dynamic only (step control)
     "atol": float,
     "newton_rtol": float,
     "newton_atol": float,
     "settle_revolutions": int,
     "measure_revolutions": int,
-    "samples_per_revolution": int,
-    "max_steps": int,
+    "samples_per_revolution": int,  # both (defaults 360 dynamic, 128 quasistatic)
+    "max_steps": int,  # dynamic only
+    "inertial": bool,  # quasistatic only: include the inertial loads of steady rotation
 }
+METHODS = [m.value for m in Method]
 SECTIONS = {
     "joint": set(JOINT_KEYS) | {"cage_support"},
     "errors": set(ERROR_KEYS) | {"case"},
@@ -93,7 +97,7 @@ class Study:
     params: JointParams
     errors: Errors
     beta: float  # rad
-    settings: SolverSettings
+    settings: SolverSettings | QuasiStaticSettings
     case: str
     resolved: dict
 
@@ -203,24 +207,41 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
     if case != "ideal" and any(k in errs for k in ERROR_KEYS):
         case = "custom"
 
-    # --- solver
-    defaults = SolverSettings()
-    skw, resolved_solver = {}, {}
+    # --- solver: the method picks the settings object (dynamic or quasi-static)
+    method = solver.get("method", Method.DYNAMIC.value)
+    if method not in METHODS:
+        raise ConfigError(f"[solver] method = {method!r}; allowed: {', '.join(METHODS)}")
+    dyn, qs = SolverSettings(), QuasiStaticSettings()
+    resolved_solver = {"method": method}
+    skw, qkw = {}, {}
     for key, typ in SOLVER_KEYS.items():
-        name = "solver" if key == "method" else key
-        v = solver.get(key, getattr(defaults, name))
-        if typ is str:
+        if key == "method":
+            continue
+        if key == "integrator":
+            v = solver.get(key, dyn.solver)
             if v not in SOLVERS:
                 raise ConfigError(f"[solver] {key} = {v!r}; allowed: {', '.join(sorted(SOLVERS))}")
-        elif typ is int:
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise ConfigError(f"[solver] {key} = {v!r}: expected an integer")
+            skw["solver"] = v
+        elif key == "inertial":
+            v = solver.get(key, qs.inertial)
+            if not isinstance(v, bool):
+                raise ConfigError(f"[solver] {key} = {v!r}: expected true or false")
+            qkw[key] = v
         else:
-            v = _number("solver", key, v)
-        skw[name] = v
+            default = getattr(qs if (method == "quasistatic" and key == "samples_per_revolution")
+                              else dyn, key)
+            v = solver.get(key, default)
+            if typ is int:
+                if isinstance(v, bool) or not isinstance(v, int):
+                    raise ConfigError(f"[solver] {key} = {v!r}: expected an integer")
+            else:
+                v = _number("solver", key, v)
+            skw[key] = v
+            if key == "samples_per_revolution":
+                qkw[key] = v
         resolved_solver[key] = v
     try:
-        settings = SolverSettings(**skw)
+        settings = SolverSettings(**skw) if method == "dynamic" else QuasiStaticSettings(**qkw)
     except ValueError as e:
         raise ConfigError(f"[solver] {e}") from None
 
@@ -256,9 +277,20 @@ def template() -> str:
     ]
     for key, (_, _, unit, limit) in ERROR_KEYS.items():
         lines.append(f"{key} = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # [{unit}], |value| <= {limit:g}")
-    d = SolverSettings()
+    d, q = SolverSettings(), QuasiStaticSettings()
+    values = {"method": "dynamic", "integrator": d.solver, "inertial": q.inertial}
+    notes = {
+        "method": "dynamic (time integration) | quasistatic (equilibrium sweep, ~50x faster)",
+        "integrator": f"dynamic: {' | '.join(sorted(SOLVERS))}",
+        "rtol": "dynamic: step-size control (state in 1 urad units)",
+        "samples_per_revolution": f"output grid (default {d.samples_per_revolution} dynamic, "
+        f"{q.samples_per_revolution} quasistatic)",
+        "inertial": "quasistatic: include the inertial loads of steady rotation",
+    }
     lines += ["", "[solver]"]
     for key in SOLVER_KEYS:
-        v = getattr(d, "solver" if key == "method" else key)
-        lines.append(f"{key} = {v!r}" if not isinstance(v, str) else f'{key} = "{v}"')
+        v = values.get(key, getattr(d, key, None))
+        text = f"{key} = {str(v).lower()}" if isinstance(v, bool) else (
+            f'{key} = "{v}"' if isinstance(v, str) else f"{key} = {v!r}")
+        lines.append(f"{text:<32} # {notes[key]}" if key in notes else text)
     return "\n".join(lines) + "\n"

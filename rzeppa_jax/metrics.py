@@ -76,6 +76,11 @@ def rms(signal):
     return jnp.sqrt(jnp.mean((x - jnp.mean(x)) ** 2))
 
 
+def mean_square(signal):
+    """Mean of the squared signal over whole revolutions (smooth everywhere, also at zero)."""
+    return jnp.mean(_periodic(signal) ** 2)
+
+
 def mean(signal):
     """Mean over whole revolutions (signal: time on axis 0)."""
     return jnp.mean(_periodic(signal), axis=0)
@@ -116,6 +121,7 @@ __all__ = [
     "peak_to_peak",
     "smooth_peak_to_peak",
     "rms",
+    "mean_square",
     "mean",
     "inplane_moments",
     "secondary_torque",

@@ -16,6 +16,7 @@ irregularity is then read off the state exactly: r = omega_o/omega_in - 1 = s * 
 
 from __future__ import annotations
 
+import enum
 import math
 import time
 
@@ -45,6 +46,21 @@ from .params import DEG, CageSupport, JointParams
 
 STATE_SCALE = 1e-6  # rad per unit of state
 ENERGY_SCALE = 1e-6  # J per unit of the work accounts
+
+
+class Method(enum.Enum):
+    """Solution path: time integration of the equations of motion, or the kineto-static
+    equilibrium swept over the input angle (see ``quasistatic``)."""
+
+    DYNAMIC = "dynamic"
+    QUASISTATIC = "quasistatic"
+
+    def default_settings(self):
+        if self is Method.DYNAMIC:
+            return SolverSettings()
+        from .quasistatic import QuasiStaticSettings
+
+        return QuasiStaticSettings()
 
 
 class SimulationError(RuntimeError):
@@ -137,7 +153,9 @@ class SimulationResult(eqx.Module):
     num_rejected_steps: Int[Array, ""]
     solver_result: diffrax.RESULTS
     equilibrium_result: optx.RESULTS
+    residual_theta: Float[Array, ""]  # input angle of the worst equilibrium residual [rad]
     samples_per_revolution: int = eqx.field(static=True)
+    method: str = eqx.field(static=True, default="dynamic")  # "dynamic" | "quasistatic"
 
     @property
     def omega_out(self):
@@ -146,6 +164,17 @@ class SimulationResult(eqx.Module):
     def check(self, context: str = "") -> "SimulationResult":
         """Raise SimulationError if the equilibrium or the integration failed."""
         where = f" ({context})" if context else ""
+        if self.method == "quasistatic" and not bool(
+            self.equilibrium_result == optx.RESULTS.successful
+        ):
+            raise SimulationError(
+                f"quasi-static equilibrium did not converge{where} at input angle "
+                f"{float(self.residual_theta) / DEG:.4g} deg: "
+                f"{optx.RESULTS[self.equilibrium_result]} (max residual "
+                f"{float(self.initial_residual):.3g} N m). The errors may be too large for a "
+                "ball to keep its seat; try smaller errors, a larger torque, or "
+                "QuasiStaticSettings(max_steps=...) larger."
+            )
         if not bool(self.equilibrium_result == optx.RESULTS.successful):
             raise SimulationError(
                 f"static equilibrium at t = 0 did not converge{where}: "
@@ -346,7 +375,9 @@ def _simulate(params: JointParams, errors: Errors, beta, settings: SolverSetting
         num_rejected_steps=sol.stats["num_rejected_steps"],
         solver_result=sol.result,
         equilibrium_result=eq_result,
+        residual_theta=jnp.zeros(()),
         samples_per_revolution=settings.samples_per_revolution,
+        method="dynamic",
     )
 
 
@@ -366,11 +397,16 @@ def simulate(
     params: JointParams | None = None,
     errors: Errors | None = None,
     beta=15.0 * DEG,
-    settings: SolverSettings | None = None,
+    settings: "SolverSettings | QuasiStaticSettings | Method | None" = None,
     *,
     throw: bool = True,
 ) -> SimulationResult:
     """Simulate the joint running at constant input speed under the resisting torque.
+
+    ``settings`` selects the solution path: ``SolverSettings`` (default) integrates the
+    equations of motion in time; ``QuasiStaticSettings`` (or ``Method.QUASISTATIC``) sweeps the
+    kineto-static equilibrium over one revolution (``quasistatic``), ~50x faster, with the same
+    result fields.
 
     Pure and jit-compiled (one compilation for all error values and articulation angles; the
     static fields of ``settings`` and ``params.cage_support`` fix the program).
@@ -389,6 +425,17 @@ def simulate(
         throw: raise ``SimulationError`` on failure (only outside jit/vmap); with False the
             result carries ``solver_result`` / ``equilibrium_result`` codes to inspect.
     """
+    if isinstance(settings, Method):
+        settings = settings.default_settings()
+    if settings is not None and not isinstance(settings, SolverSettings):
+        from .quasistatic import QuasiStaticSettings, quasistatic
+
+        if isinstance(settings, QuasiStaticSettings):
+            return quasistatic(params, errors, beta, settings, throw=throw)
+        raise TypeError(
+            f"settings must be SolverSettings (dynamic), QuasiStaticSettings or a Method, "
+            f"got {type(settings).__name__}"
+        )
     require_x64()
     params = JointParams() if params is None else params
     errors = Errors.zeros() if errors is None else errors

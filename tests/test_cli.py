@@ -40,7 +40,8 @@ def test_simulate_writes_summary_and_figure(tmp_path, runs):
         ("[joint]\nball_radius_mm = -4\n", "ball_radius_mm = -4 is out of range"),
         ("[errors]\ncage_flatness_mm = [0.1, 0.2]\n", "expected a list of 6 numbers"),
         ("[errors]\ninner_groove_radius_mm = [9, 0, 0, 0, 0, 0]\n", "allowed [-5, 5] mm"),
-        ("[solver]\nmethod = \"euler\"\n", "allowed: dopri8"),
+        ("[solver]\nintegrator = \"euler\"\n", "allowed: dopri8"),
+        ("[solver]\nmethod = \"static\"\n", "allowed: dynamic, quasistatic"),
         ("[jiont]\n", "unknown section [jiont]; did you mean 'joint'"),
         ("[joint\n", "is not valid TOML"),
     ],
@@ -64,3 +65,22 @@ def test_init_config_template_round_trips(capsys):
     assert study.case == "ideal"
     assert abs(study.beta - 15.0 * 3.141592653589793 / 180) < 1e-15
     assert float(study.params.torque) == 50.0
+
+
+def test_quasistatic_method_writes_the_same_summary(tmp_path, qs_runs):
+    """`--method quasistatic` writes the same summary keys, from the same program that the
+    quasi-static tests use (its figures are those of qs_runs exactly)."""
+    ref = qs_runs("flatness", 15.0)
+    out = tmp_path / "qs"
+    argv = ["simulate", "--method", "quasistatic", "--case", "flatness", "--beta", "15",
+            "--out", str(out), "--quiet"]
+    assert cli.main(argv) == 0
+    s = json.loads((out / "summary.json").read_text())
+    dyn_keys = set(cli.summarize(ref, config.resolve().params, 0.0, 0.0))
+    assert set(s) - {"case"} == dyn_keys
+    assert s["method"] == "quasistatic"
+    from rzeppa_jax import metrics
+
+    amp = metrics.order_amplitudes(ref.irregularity, ref.samples_per_revolution)
+    assert abs(s["ripple_harmonics"][2] / float(amp[2]) - 1) < 1e-12  # same numbers
+    assert (out / "revolution.png").stat().st_size > 10_000

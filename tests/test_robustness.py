@@ -45,27 +45,14 @@ def test_vector_field_jacobian_finite_where_springs_cross_zero(case):
         assert np.all(np.isfinite(np.asarray(leaf)))
 
 
-def test_gradient_through_simulation_is_finite(params):
+def test_gradient_through_simulation_is_finite(params, dyn_metric):
     """d(irregularity metric)/d(errors) through diffeqsolve: finite at the ideal joint (where
     deflection rates of the unloaded start cross zero) and for the paper's inclination error,
     under which ball-ball forces fall to a few newtons (a ball almost fully unloads, measured
-    ~2 N against 188 N nominal).  Explicit Tsit5 keeps this test's compile short; the model
-    functions differentiated are the same for every solver."""
-    settings = rz.SolverSettings(
-        settle_revolutions=0, measure_revolutions=1, samples_per_revolution=32, solver="tsit5",
-        max_steps=20_000,
-    )
-
-    @jax.jit
-    def value_and_grad(errors):
-        def metric(e):
-            res = rz.simulate(params, e, 15 * rz.DEG, settings, throw=False)
-            return jnp.mean(res.irregularity**2), (res.solver_result, res.obs.ball_groove_force)
-
-        return jax.value_and_grad(metric, has_aux=True)(errors)
-
+    ~2 N against 188 N nominal).  Explicit Tsit5 keeps this test's compile short (shared
+    fixture); the model functions differentiated are the same for every solver."""
     for errors in (rz.Errors(), rz.paper_groove_inclination()):
-        (value, (result, f_bb)), grad = value_and_grad(errors)
+        (value, (result, f_bb)), grad = dyn_metric(errors)
         assert bool(result == diffrax.RESULTS.successful)
         assert np.isfinite(float(value))
         leaves = [np.asarray(x) for x in jax.tree.leaves(grad)]

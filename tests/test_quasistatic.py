@@ -1,0 +1,172 @@
+"""The kineto-static path (issue 3): an independent solution checked against the dynamic one,
+exact statics, implicit-differentiation gradients, and its failure report."""
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+import pytest
+
+import rzeppa_jax as rz
+from rzeppa_jax import metrics
+
+ERROR_CASES = ["flatness", "groove_radius", "groove_inclination"]
+
+
+def _rel(a, b):
+    return abs(a / b - 1.0)
+
+
+@pytest.mark.parametrize("beta_deg", [5.0, 10.0, 15.0])
+@pytest.mark.parametrize("case", ERROR_CASES)
+def test_quasistatic_matches_dynamic(runs, qs_runs, case, beta_deg):
+    """Order-1 and order-2 irregularity within 2 % and mean in-plane bearing moments within
+    0.5 % of the time integration (measured over these nine: orders within 5.3e-3, at inclination 10 deg order 2; moments within
+    2.6e-4).
+
+    What remains is the dynamics of the elastic motion, which the equilibrium sweep leaves out:
+    the inertia of the elastic coordinates (the excitation at orders 1-2, 17-35 Hz, against
+    contact modes of 1-10 kHz: relative effect (f / f_n)^2 ~ 1e-4 .. 1e-3) and the damper forces
+    of the path's own rate in the equilibrium balance (5 % of critical)."""
+    dyn, sta = runs(case, beta_deg), qs_runs(case, beta_deg)
+    a_d = np.asarray(metrics.order_amplitudes(dyn.irregularity, dyn.samples_per_revolution))
+    a_s = np.asarray(metrics.order_amplitudes(sta.irregularity, sta.samples_per_revolution))
+    for k in (1, 2):
+        assert _rel(a_s[k], a_d[k]) < 0.02, (k, a_s[k], a_d[k])
+    for m_d, m_s in zip(metrics.inplane_moments(dyn), metrics.inplane_moments(sta)):
+        assert _rel(float(metrics.mean(m_s)), float(metrics.mean(m_d))) < 5e-3
+
+
+def test_ideal_joint_only_6x_orders_and_elastic_term(runs, qs_runs):
+    """Ideal joint, 15 deg: every order that is not a multiple of 6 below 1e-12 (measured
+    ~1e-17: the equilibrium is solved to round-off, there is no integrator noise), and the
+    elastic 6x term within 2 % of the dynamic path's (measured 0.3 %: the inertia of the
+    elastic motion at order 6, 100 Hz, against kHz modes)."""
+    sta, dyn = qs_runs("ideal", 15.0), runs("ideal", 15.0)
+    a_s = np.asarray(metrics.order_amplitudes(sta.irregularity, sta.samples_per_revolution, 24))
+    a_d = np.asarray(metrics.order_amplitudes(dyn.irregularity, dyn.samples_per_revolution, 24))
+    non6 = [k for k in range(1, 25) if k % 6]
+    assert np.max(a_s[non6]) < 1e-12
+    assert a_s[6] > 1e-8  # the elastic term is really there (8.8e-8)
+    assert _rel(a_s[6], a_d[6]) < 0.02
+
+
+@pytest.fixture(scope="session")
+def static_runs(params):
+    """Pure statics (no inertial loads): one compilation, three articulations."""
+    settings = rz.QuasiStaticSettings(inertial=False)
+    return {
+        b: rz.simulate(params, rz.Errors(), b * rz.DEG, settings) for b in (5.0, 10.0, 15.0)
+    }
+
+
+@pytest.mark.parametrize("beta_deg", [5.0, 10.0, 15.0])
+def test_ideal_statics_exact(params, static_runs, beta_deg):
+    """Without inertial loads the global statics of the ideal joint is exact: mean in-plane
+    bearing moment on each ring T tan(beta/2) and input torque T, to 1e-6 relative (measured
+    ~1e-9; the equilibrium is solved to a residual of 1e-8 N m)."""
+    res = static_runs[beta_deg]
+    expected = float(metrics.secondary_torque(params.torque, beta_deg * rz.DEG))
+    for m in metrics.inplane_moments(res):
+        assert _rel(float(metrics.mean(m)), expected) < 1e-6
+    assert _rel(float(metrics.mean(res.obs.input_torque)), float(params.torque)) < 1e-6
+
+
+def test_inertial_loads_are_what_separates_statics(qs_runs, static_runs):
+    """With the inertial loads of steady rotation (what the dynamic path sees) the mean
+    in-plane moment moves from T tan(beta/2) by the balls' centrifugal moment, measured
+    -2.1e-5 relative at 15 deg; tiny but not zero, so the two settings must differ by more
+    than round-off (1e-9) and less than 1e-4."""
+    m_in = float(metrics.mean(metrics.inplane_moments(qs_runs("ideal", 15.0))[0]))
+    m_st = float(metrics.mean(metrics.inplane_moments(static_runs[15.0])[0]))
+    assert 1e-7 < _rel(m_in, m_st) < 1e-4
+
+
+# ----------------------------------------------------------------------------- gradients
+def _flat(errors):
+    return np.concatenate([np.asarray(x).ravel() for x in jax.tree.leaves(errors)])
+
+
+def _unflat(vec, like):
+    leaves, tree = jax.tree.flatten(like)
+    out, i = [], 0
+    for leaf in leaves:
+        n = np.size(leaf)
+        out.append(jnp.asarray(vec[i : i + n]).reshape(np.shape(leaf)))
+        i += n
+    return jax.tree.unflatten(tree, out)
+
+
+def _mean_square(res):
+    return metrics.mean_square(res.irregularity)
+
+
+@pytest.fixture(scope="session")
+def qs_metric(params):
+    settings = rz.QuasiStaticSettings()
+
+    def f(errors):
+        return _mean_square(rz.simulate(params, errors, 15 * rz.DEG, settings, throw=False))
+
+    return jax.jit(f), jax.jit(jax.value_and_grad(f))
+
+
+@pytest.mark.parametrize("case", ERROR_CASES)
+def test_implicit_gradient_matches_finite_differences(qs_metric, case):
+    """d(mean square irregularity)/d(each of the 30 errors) by implicit differentiation
+    against finite differences, within 1e-5 of the gradient's largest component.
+
+    The step must be small against the shortest length scale of the metric, which is not the
+    size of the errors: under the paper's flatness error one ball-groove spring unloads to
+    0.17 N, a deflection of only 45 nm, and the solution's sensitivity changes over that
+    distance (a 1e-7 step crossed it and gave a wrong sign).  Central differences at h and
+    h/2 combined by Richardson extrapolation, h = 2e-9 (m or rad): truncation (h / 45 nm)^4
+    ~ 4e-6 before the extrapolation's own constant, measured 5e-8 of the largest component;
+    the equilibria are exact to round-off (Newton's last step), so f's noise of ~1e-14
+    relative gives ~1e-12 / h of error, negligible."""
+    f, vg = qs_metric
+    errors = rz.PAPER_CASES[case]()
+    value, grad = vg(errors)
+    g = _flat(grad)
+    x0 = _flat(errors)
+    h = 2e-9
+
+    def central(i, step):
+        e = np.zeros_like(x0)
+        e[i] = step
+        return (float(f(_unflat(x0 + e, errors))) - float(f(_unflat(x0 - e, errors)))) / (
+            2 * step
+        )
+
+    fd = np.array([(4 * central(i, h / 2) - central(i, h)) / 3 for i in range(x0.size)])
+    scale = np.max(np.abs(g))
+    assert scale > 0 and np.isfinite(float(value))
+    assert np.max(np.abs(g - fd)) < 1e-5 * scale, np.max(np.abs(g - fd)) / scale
+
+
+def test_implicit_gradient_matches_dynamic_gradient(params, qs_metric, dyn_metric):
+    """The same gradient through the time integration (reverse mode through diffeqsolve)
+    within 2 % (norm of the difference over the norm), flatness case at 15 deg: the two paths
+    solve the same springs, the dynamic one adds the small elastic-motion dynamics."""
+    errors = rz.paper_flatness()
+    _, g_s = qs_metric[1](errors)
+    (_, (result, _)), g_d = dyn_metric(errors)
+    assert bool(result == diffrax.RESULTS.successful)
+    g_s, g_d = _flat(g_s), _flat(g_d)
+    assert np.linalg.norm(g_s - g_d) < 0.02 * np.linalg.norm(g_d)
+
+
+# ----------------------------------------------------------------------------- failure
+def test_non_convergence_is_reported_with_angle_and_residual(params):
+    """An equilibrium that cannot meet its tolerance raises SimulationError naming the input
+    angle and the residual (an unreachable atol, below round-off, stands in for an error so
+    large that Newton cannot converge; same compiled program as the default)."""
+    settings = rz.QuasiStaticSettings(atol=1e-30, rtol=1e-30)
+    with pytest.raises(
+        rz.SimulationError, match=r"quasi-static equilibrium did not converge.*at input angle "
+        r"[0-9.]+ deg.*max residual"
+    ):
+        rz.simulate(params, rz.paper_flatness(), 15 * rz.DEG, settings)
+    res = rz.simulate(params, rz.paper_flatness(), 15 * rz.DEG, settings, throw=False)
+    assert not bool(res.equilibrium_result == optx.RESULTS.successful)
