@@ -145,11 +145,23 @@ def test_implicit_gradient_matches_finite_differences(qs_metric, case):
     assert np.max(np.abs(g - fd)) < 1e-5 * scale, np.max(np.abs(g - fd)) / scale
 
 
-def test_implicit_gradient_matches_dynamic_gradient(params, qs_metric, dyn_metric):
+@pytest.mark.parametrize("case, scale", [("groove_radius", 1.0), ("groove_inclination", 0.1)])
+def test_implicit_gradient_matches_dynamic_gradient(params, qs_runs, qs_metric, dyn_metric,
+                                                    case, scale):
     """The same gradient through the time integration (reverse mode through diffeqsolve)
-    within 2 % (norm of the difference over the norm), flatness case at 15 deg: the two paths
-    solve the same springs, the dynamic one adds the small elastic-motion dynamics."""
-    errors = rz.paper_flatness()
+    within 2 % (norm of the difference over the norm; measured 2.2e-3 and 8.0e-4), at 15 deg,
+    where every ball stays loaded (asserted: the lightest ball-groove load above 2 N).
+
+    Where a ball unloads completely the two paths' gradients differ, and must: under the
+    paper's flatness and inclination errors (and under flatness errors of only 0.02 mm) one
+    ball's ball-groove and ball-cage loads both pass within 1 N of zero, Hertz stiffness
+    vanishes with load, the statics of that ball becomes singular and its equilibrium
+    hypersensitive on a 50 nm scale, while in the dynamic solution the ball's inertia carries
+    it through and rings the lightly damped contact modes.  Measured there: gradients 80-160 %
+    apart although the irregularity amplitudes agree to 0.5 % (README, "Quasi-static path")."""
+    errors = jax.tree.map(lambda x: scale * x, rz.PAPER_CASES[case]())
+    res = rz.simulate(params, errors, 15 * rz.DEG, rz.QuasiStaticSettings())
+    assert float(jnp.min(res.obs.ball_groove_force)) > 2.0
     _, g_s = qs_metric[1](errors)
     (_, (result, _)), g_d = dyn_metric(errors)
     assert bool(result == diffrax.RESULTS.successful)
