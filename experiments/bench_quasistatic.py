@@ -42,6 +42,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--no-dynamic-grad", action="store_true")
+    ap.add_argument("--mc-only", action="store_true", help="only the Monte Carlo throughput")
     args = ap.parse_args()
     params = rz.JointParams()
     beta = 15 * rz.DEG
@@ -53,6 +54,12 @@ def main():
         return metrics.mean_square(r)
 
     rows = []
+    if not args.mc_only:
+        single_path_table(rows, qs_metric, params, errors, beta, args)
+    monte_carlo(params, beta, qs, args)
+
+
+def single_path_table(rows, qs_metric, params, errors, beta, args):
     f = jax.jit(qs_metric)
     rows.append(("quasi-static, value", *timed(f, errors, repeats=args.repeats)))
     vg = jax.jit(jax.value_and_grad(qs_metric))
@@ -75,7 +82,10 @@ def main():
     for name, comp, med in rows:
         print(f"{name:34s} {comp:9.1f} {med:8.3f} {med / base:21.1f}")
 
-    # Monte Carlo: uniform random errors at the paper's magnitudes, vmapped
+
+
+def monte_carlo(params, beta, qs, args):
+    """Uniform random errors at the paper's magnitudes, vmapped."""
     key = jax.random.key(0)
     k1, k2, k3 = jax.random.split(key, 3)
     b = args.batch
@@ -84,6 +94,8 @@ def main():
         inner_groove_radius=jax.random.uniform(k2, (b, 6), minval=-0.1, maxval=0.1) * rz.MM,
         inner_groove_inclination=jax.random.uniform(k3, (b, 6), minval=-0.2, maxval=0.2)
         * rz.DEG,
+        outer_groove_radius=jnp.zeros((b, 6)),
+        outer_groove_inclination=jnp.zeros((b, 6)),
     )
 
     @jax.jit
@@ -93,6 +105,17 @@ def main():
 
     comp, med = timed(batch, samples, repeats=max(2, args.repeats // 2))
     amps, res = batch(samples)
+
+    one = jax.jit(lambda e_: irregularity(params, e_, beta, qs)[0])
+    first = jax.tree.map(lambda x: x[0], samples)
+    jax.block_until_ready(one(first))
+    n_loop = min(b, 16)
+    t0 = time.perf_counter()
+    for i in range(n_loop):
+        jax.block_until_ready(one(jax.tree.map(lambda x, i=i: x[i], samples)))
+    loop = (time.perf_counter() - t0) / n_loop
+    print(f"\nPython loop over jitted single samples: {loop:.3f} s per sample = "
+          f"{60 / loop:.0f} samples per minute; vmap is {loop * b / med:.1f}x faster")
     n_ok = int(np.sum(np.asarray(res._value) == 0))
     print(f"\nMonte Carlo (quasi-static, vmap over {b} random error samples): compile {comp:.1f} s, "
           f"{med:.2f} s per batch = {60 * b / med:.0f} samples per minute "
