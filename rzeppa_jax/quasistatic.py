@@ -31,10 +31,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
-import numpy as np
 import optimistix as optx
 
-from ._x64 import require_x64
 from .dynamics import CAGE, NQ, TWIST, Model, make_model, observe, positions, potential
 from .errors import Errors
 from .params import DEG, CageSupport, JointParams
@@ -43,7 +41,7 @@ from .simulate import (
     SimulationResult,
     _kinematic_reference,
     _residual_weights,
-    check_beta,
+    run_checked,
     vector_field,
 )
 
@@ -330,16 +328,5 @@ def quasistatic(
     dynamic solution.  With ``throw`` (outside jit), an angle where the equilibrium does not
     converge raises ``SimulationError`` naming the angle and the residual.
     """
-    require_x64()
-    params = JointParams() if params is None else params
-    errors = Errors.zeros() if errors is None else errors
     settings = QuasiStaticSettings() if settings is None else settings
-    concrete = not isinstance(beta, jax.core.Tracer)
-    if concrete:
-        check_beta(beta, params)
-    as_array = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
-    params, errors, settings = jax.tree.map(as_array, (params, errors, settings))
-    res = _quasistatic(params, errors, as_array(beta), settings)
-    if throw and concrete and not isinstance(res.irregularity, jax.core.Tracer):
-        res.check(f"beta = {float(np.asarray(beta)) / DEG:.4g} deg")
-    return res
+    return run_checked(_quasistatic, params, errors, beta, settings, throw)

@@ -436,10 +436,16 @@ def simulate(
             f"settings must be SolverSettings (dynamic), QuasiStaticSettings or a Method, "
             f"got {type(settings).__name__}"
         )
+    settings = SolverSettings() if settings is None else settings
+    return run_checked(_simulate, params, errors, beta, settings, throw)
+
+
+def run_checked(program, params, errors, beta, settings, throw: bool):
+    """Defaults, input checks and the failure report around a jitted solution ``program``
+    (shared by the dynamic and the quasi-static paths)."""
     require_x64()
     params = JointParams() if params is None else params
     errors = Errors.zeros() if errors is None else errors
-    settings = SolverSettings() if settings is None else settings
     concrete = not isinstance(beta, jax.core.Tracer)
     if concrete:
         check_beta(beta, params)
@@ -447,7 +453,7 @@ def simulate(
     # numeric leaf an array so one program serves all parameter, error and angle values.
     as_array = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     params, errors, settings = jax.tree.map(as_array, (params, errors, settings))
-    res = _simulate(params, errors, as_array(beta), settings)
+    res = program(params, errors, as_array(beta), settings)
     if throw and concrete and not isinstance(res.irregularity, jax.core.Tracer):
         res.check(f"beta = {float(np.asarray(beta)) / DEG:.4g} deg")
     return res

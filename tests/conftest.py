@@ -26,9 +26,7 @@ def settings():
     return rz.SolverSettings()
 
 
-@pytest.fixture(scope="session")
-def runs(params, settings):
-    """Lazy cache of default-settings simulations keyed by (case, beta_deg)."""
+def _cached_runs(params, settings):
     cache = {}
 
     def get(case, beta_deg):
@@ -39,22 +37,18 @@ def runs(params, settings):
         return cache[key]
 
     return get
+
+
+@pytest.fixture(scope="session")
+def runs(params, settings):
+    """Lazy cache of default-settings simulations keyed by (case, beta_deg)."""
+    return _cached_runs(params, settings)
 
 
 @pytest.fixture(scope="session")
 def qs_runs(params):
     """Lazy cache of default quasi-static solutions keyed by (case, beta_deg)."""
-    cache = {}
-    settings = rz.QuasiStaticSettings()
-
-    def get(case, beta_deg):
-        key = (case, float(beta_deg))
-        if key not in cache:
-            errors = rz.PAPER_CASES[case]()
-            cache[key] = rz.simulate(params, errors, beta_deg * rz.DEG, settings)
-        return cache[key]
-
-    return get
+    return _cached_runs(params, rz.QuasiStaticSettings())
 
 
 @pytest.fixture(scope="session")

@@ -10,6 +10,7 @@ import pytest
 
 import rzeppa_jax as rz
 from rzeppa_jax import metrics
+from rzeppa_jax.quasistatic import irregularity
 
 ERROR_CASES = ["flatness", "groove_radius", "groove_inclination"]
 
@@ -98,18 +99,17 @@ def _unflat(vec, like):
     return jax.tree.unflatten(tree, out)
 
 
-def _mean_square(res):
-    return metrics.mean_square(res.irregularity)
-
-
 @pytest.fixture(scope="session")
 def qs_metric(params):
     settings = rz.QuasiStaticSettings()
 
-    def f(errors):
-        return _mean_square(rz.simulate(params, errors, 15 * rz.DEG, settings, throw=False))
+    def f(errors):  # the lean irregularity-only function: a shorter compile under grad
+        r, _ = irregularity(params, errors, 15 * rz.DEG, settings)
+        return metrics.mean_square(r)
 
-    return jax.jit(f), jax.jit(jax.value_and_grad(f))
+    vg = jax.jit(jax.value_and_grad(f))
+    # values for finite differences from the same compiled program (one compile, not two)
+    return (lambda e: vg(e)[0]), vg
 
 
 @pytest.mark.parametrize("case", ERROR_CASES)
