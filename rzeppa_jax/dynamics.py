@@ -287,13 +287,20 @@ class Observables(eqx.Module):
     energy: Float[Array, ""]  # kinetic + potential
 
 
-def observe(model: Model, q, qd, t) -> Observables:
+def observe(model: Model, q, qd, t, inertial: bool = True) -> Observables:
+    """Reactions, contact forces and powers at one instant.  ``inertial=False`` gives the
+    pure statics of the same configuration (springs only: no inertial loads of the
+    half-balls, no damper forces), consistent with a pure-statics equilibrium."""
     p = model.params
     mh = p.half_ball_mass
-    qdd = accelerations(model, q, qd, t)
     x, v = velocities(model, q, qd, t)
-    a_in, a_out, _ = world_accelerations(model, q, qd, qdd, t)
-    f_in, f_out, _ = cartesian_forces(model, x, v)
+    if inertial:
+        qdd = accelerations(model, q, qd, t)
+        a_in, a_out, _ = world_accelerations(model, q, qd, qdd, t)
+        f_in, f_out, _ = cartesian_forces(model, x, v)
+    else:
+        a_in = a_out = jnp.zeros_like(x[0])
+        f_in, f_out, _ = jax.tree.map(jnp.negative, jax.grad(lambda x_: potential(model, *x_))(x))
     x_in, x_out, m = x
 
     # half-ball on ring: -(groove force on half-ball) = F_springs - m a
@@ -310,7 +317,7 @@ def observe(model: Model, q, qd, t) -> Observables:
     d, s = deflections(model, *x)
     rate_bb, rate_bc = deflection_rates(model, *x, *v)
     f_cage = -(jax.grad(lambda s_: jnp.sum(hertz_energy_scalar(p.k_ball_cage, s_)))(s)
-               + p.damping_ball_cage * rate_bc)
+               + (p.damping_ball_cage * rate_bc if inertial else 0.0))
     f_bb = jnp.sqrt(jnp.sum((f_out) ** 2, axis=-1))
     omega_out = p.omega_in + qd[TWIST]
     return Observables(
@@ -327,6 +334,6 @@ def observe(model: Model, q, qd, t) -> Observables:
         cage_normal=m,
         input_power=input_torque * p.omega_in,
         output_power=p.torque * omega_out,
-        dissipation=dissipation_power(model, x, v),
+        dissipation=dissipation_power(model, x, v) if inertial else jnp.zeros(()),
         energy=kinetic_energy(model, q, qd, t) + potential(model, *x),
     )

@@ -271,7 +271,7 @@ def _quasistatic(params: JointParams, errors: Errors, beta, settings: QuasiStati
         qk, dqk, _ = _kinematic_reference(model, th)
         q = qk + STATE_SCALE * zp
         qd = omega * (dqk + STATE_SCALE * zv)
-        return observe(model, q, qd, th / omega)
+        return observe(model, q, qd, th / omega, settings.inertial)
 
     obs = jax.vmap(obs_at)(theta, z, zvel)
 
@@ -325,7 +325,8 @@ def quasistatic(
     The irregularity is d twist*/d theta by implicit differentiation at every angle; the
     observables (bearing reactions, contact forces, powers) are evaluated on the equilibrium
     path moving at its own rate dz*/dtheta, so dampers see the elastic rates as in the
-    dynamic solution.  With ``throw`` (outside jit), an angle where the equilibrium does not
+    dynamic solution (with ``inertial=False``: the pure statics, springs only).  With
+    ``throw`` (outside jit), an angle where the equilibrium does not
     converge raises ``SimulationError`` naming the angle and the residual.
     """
     settings = QuasiStaticSettings() if settings is None else settings

@@ -65,13 +65,16 @@ def static_runs(params):
 @pytest.mark.parametrize("beta_deg", [5.0, 10.0, 15.0])
 def test_ideal_statics_exact(params, static_runs, beta_deg):
     """Without inertial loads the global statics of the ideal joint is exact: mean in-plane
-    bearing moment on each ring T tan(beta/2) and input torque T, to 1e-6 relative (measured
-    ~1e-9; the equilibrium is solved to a residual of 1e-8 N m)."""
+    bearing moment on each ring T tan(beta/2) and input torque T.  Asserted to 1e-9 relative
+    (the issue asks 1e-6): the equilibrium residual bound, 1e-8 N m against moments of
+    2-7 N m; measured 5e-13 (Newton's last step lands far inside the bound).  The
+    observables of this setting are pure statics too (springs only, ``observe(...,
+    inertial=False)``); evaluating them with the balls' inertial loads gave 8e-7."""
     res = static_runs[beta_deg]
     expected = float(metrics.secondary_torque(params.torque, beta_deg * rz.DEG))
     for m in metrics.inplane_moments(res):
-        assert _rel(float(metrics.mean(m)), expected) < 1e-6
-    assert _rel(float(metrics.mean(res.obs.input_torque)), float(params.torque)) < 1e-6
+        assert _rel(float(metrics.mean(m)), expected) < 1e-9
+    assert _rel(float(metrics.mean(res.obs.input_torque)), float(params.torque)) < 1e-9
 
 
 def test_inertial_loads_are_what_separates_statics(qs_runs, static_runs):
