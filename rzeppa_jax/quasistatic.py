@@ -39,10 +39,11 @@ from .params import DEG, CageSupport, JointParams
 from .simulate import (
     STATE_SCALE,
     SimulationResult,
+    _equilibrium_residual,
     _kinematic_reference,
     _residual_weights,
+    nominal_twist_guess,
     run_checked,
-    vector_field,
 )
 
 
@@ -107,8 +108,7 @@ def residual(z, theta, model: Model, inertial: bool = True):
     """
     p = model.params
     if inertial:
-        acc = vector_field(theta, jnp.concatenate([z, jnp.zeros(NQ)]), model)[NQ:]
-        g = acc * _force_scale(model)
+        g = _equilibrium_residual(z, (model, theta)) * _force_scale(model)
     else:
         qk, _, _ = _kinematic_reference(model, theta)
         g = _static_forces(model, qk + STATE_SCALE * z, theta / p.omega_in)
@@ -126,11 +126,7 @@ def _static_forces(model: Model, q, t):
 
 
 def _initial_guess(model: Model):
-    """Ideal kinematics twisted by the nominal elastic twist (balls equally loaded)."""
-    p = model.params
-    d_nom = (p.nominal_ball_groove_load / p.k_ball_ball) ** (2.0 / 3.0)
-    twist0 = -d_nom / (p.groove_radius * jnp.cos(p.groove_inclination))
-    return jnp.zeros(NQ).at[TWIST].set(twist0 / STATE_SCALE)
+    return nominal_twist_guess(model.params)
 
 
 def _solve(model: Model, theta, guess, settings: QuasiStaticSettings, solver):

@@ -259,6 +259,14 @@ def _residual_weights(p: JointParams):
     return jnp.concatenate([jnp.stack([p.outer_inertia, i_d, i_d]), jnp.full(12, mu)])
 
 
+def nominal_twist_guess(p: JointParams):
+    """Ideal kinematics twisted by the nominal elastic twist (balls equally loaded), in state
+    units: the start of every equilibrium search."""
+    d_nom = (p.nominal_ball_groove_load / p.k_ball_ball) ** (2.0 / 3.0)
+    twist0 = -d_nom / (p.groove_radius * jnp.cos(p.groove_inclination))
+    return jnp.zeros(NQ).at[TWIST].set(twist0 / STATE_SCALE)
+
+
 def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256):
     """Static equilibrium at theta0 and the velocity of the quasi-static path through it.
 
@@ -274,9 +282,7 @@ def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256
     p = model.params
     theta0 = jnp.asarray(theta0, dtype=jnp.float64)
     weights = _residual_weights(p)
-    d_nom = (p.nominal_ball_groove_load / p.k_ball_ball) ** (2.0 / 3.0)
-    twist0 = -d_nom / (p.groove_radius * jnp.cos(p.groove_inclination))
-    guess = jnp.zeros(NQ).at[TWIST].set(twist0 / STATE_SCALE)
+    guess = nominal_twist_guess(p)
     sol = optx.least_squares(
         lambda z, args: _equilibrium_residual(z, args) * weights,
         optx.Dogleg(rtol=rtol, atol=atol),
