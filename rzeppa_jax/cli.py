@@ -1,4 +1,4 @@
-"""Command line: ``rzeppa simulate``, ``rzeppa init-config``.
+"""Command line: ``rzeppa simulate``, ``rzeppa reproduce``, ``rzeppa init-config``.
 
 Engineering units at this edge; exit code 2 for bad input (one-line message, no traceback),
 1 for a simulation that failed, 0 otherwise.
@@ -7,6 +7,7 @@ Engineering units at this edge; exit code 2 for bad input (one-line message, no 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -80,6 +81,10 @@ def summarize(result, params, compile_s: float, run_s: float) -> dict:
         "solver_steps": int(result.num_steps),
         "solver_rejected_steps": int(result.num_rejected_steps),
     }
+
+
+def _plain(v):
+    return v if isinstance(v, (bool, int, str)) else float(v)
 
 
 def _manifest(study, args, wall_s: float) -> dict:
@@ -157,6 +162,172 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_reproduce(args) -> int:
+    """The paper's whole study (Valentini 2013, Figs. 6-14) and the side studies that explain
+    the differences; figures, results.json and results.md in one folder."""
+    import jax
+
+    from . import __version__, report, study
+    from .errors import PAPER_FLATNESS_SEED
+    from .params import JointParams
+    from .quasistatic import QuasiStaticSettings
+    from .simulate import SimulationError, SolverSettings, simulate
+
+    try:
+        out = _out_dir(args.out, args.force)
+        if args.quick:
+            method = "quasistatic"
+            settings = QuasiStaticSettings()
+            plan = study.StudyPlan(flatness_seeds=8)
+        else:
+            method = args.method or "dynamic"
+            if method == "quasistatic":
+                if args.solver:
+                    raise UsageError("--solver applies to --method dynamic only")
+                settings = QuasiStaticSettings()
+            else:
+                settings = SolverSettings(solver=args.solver or "kvaerno4")
+            plan = study.StudyPlan()
+    except (UsageError, ValueError) as e:
+        return _fail(str(e))
+    if not args.quiet:
+        what = "quick study on the quasi-static path" if args.quick else f"full study ({method})"
+        print(f"rzeppa: reproducing Valentini (2013), {what}; the first run of each program "
+              "compiles (~1 min) ...", file=sys.stderr)
+    t0 = time.perf_counter()
+    try:
+        data = study.run_study(lambda p, e, b: simulate(p, e, b, settings), plan,
+                               JointParams(), progress=not args.quiet)
+    except SimulationError as e:
+        return _fail(str(e), code=1)
+    meta = {
+        "command": "rzeppa " + " ".join(sys.argv[1:] if args.argv is None else args.argv),
+        "method": method,
+        "settings": {f.name: _plain(getattr(settings, f.name))
+                     for f in dataclasses.fields(settings)},
+        "quick": bool(args.quick),
+        "flatness_seed": PAPER_FLATNESS_SEED,
+        "rzeppa_jax": __version__,
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "devices": [str(d) for d in jax.devices()],
+    }
+    files = report.write(data, out, meta)
+    meta["wall_time_s"] = time.perf_counter() - t0
+    _write_json(out / "run.json", meta)
+    if not args.quiet:
+        print(f"  {data['timing']['runs']} simulations, {meta['wall_time_s']:.0f} s; wrote "
+              f"{len(files) + 1} files to {out} (start with results.md)", file=sys.stderr)
+    return 0
+
+
+def cmd_montecarlo(args) -> int:
+    """Random errors within the tolerances: distribution of the irregularity, percentiles,
+    fraction above a target, contribution of each tolerance."""
+    import jax
+
+    from . import config
+    from . import montecarlo as mc
+    from .plots import contribution_figure, histogram_figure
+
+    overrides = {"joint": {"articulation_deg": args.beta}, "solver": {"method": args.method}}
+    try:
+        if args.method is None and not _config_sets_method(args.config):
+            overrides["solver"]["method"] = "quasistatic"  # the Monte Carlo default
+        study = config.load(args.config, overrides)
+        if args.n < 1:
+            raise UsageError(f"--n = {args.n}; allowed: an integer >= 1")
+        if args.chunk_size < 1:
+            raise UsageError(f"--chunk-size = {args.chunk_size}; allowed: an integer >= 1")
+        if args.target is not None and not args.target > 0:
+            raise UsageError(f"--target = {args.target:g} %; allowed: > 0")
+        out = Path(args.out)
+        if args.resume:
+            out.mkdir(parents=True, exist_ok=True)
+        else:
+            out = _out_dir(args.out, args.force)
+            if args.force:
+                import shutil
+
+                shutil.rmtree(out / "chunks", ignore_errors=True)
+    except (config.ConfigError, UsageError) as e:
+        return _fail(str(e))
+    spec = study.tolerances
+    target = None if args.target is None else args.target / 100.0
+    t0 = time.perf_counter()
+    if not args.quiet:
+        print(f"rzeppa: Monte Carlo, {args.n} samples at beta = {study.beta / DEG:g} deg "
+              f"({study.resolved['solver']['method']}, {len(jax.devices())} device(s); the "
+              "first chunk compiles, ~1 min) ...", file=sys.stderr)
+    try:
+        res = mc.monte_carlo(spec, args.n, args.seed, study.beta, study.params, study.settings,
+                             chunk_size=args.chunk_size, target=target, metric=args.metric,
+                             out_dir=out, resume=args.resume, progress=not args.quiet)
+    except (ValueError, FileExistsError) as e:
+        return _fail(str(e))
+    ok = res.ok
+    pct = {k: v * 100.0 for k, v in res.samples.items()}
+    y = pct[args.metric][ok]
+    if y.size == 0:
+        return _fail(f"all {args.n} samples failed to converge; try smaller tolerances", 1)
+    stats = mc.statistics(y, args.target, seed=args.seed)
+    summary = {
+        "metric": args.metric,
+        "unit": "%",
+        "beta_deg": study.beta / DEG,
+        "n": args.n,
+        "n_failed": res.summary["n_failed"],
+        "seed": args.seed,
+        "tolerances": spec.to_engineering(),
+        "statistics": stats,
+        "contributions": res.summary["contributions"],
+        "devices": res.summary["devices"],
+        "chunk_size": res.summary["chunk_size"],
+    }
+    linear = None
+    if args.linear_check:
+        lin = mc.linear_contributions(spec, study.params, study.beta)
+        linear = lin["share_of_mean"]
+        summary["contributions_first_order"] = lin
+    _write_json(out / "montecarlo.json", summary)
+    xi = res.xi
+    np.savez(out / "samples.npz", ok=ok, xi=xi, **{f"{k}_pct": v for k, v in pct.items()},
+             **{key: xi[:, i * 6:(i + 1) * 6] * np.asarray(spec.to_engineering()[key])
+                for i, key in enumerate(mc.SPEC_KEYS)})
+    name = args.metric.replace("_", " ")
+    histogram_figure(y, stats, f"speed irregularity, {name}",
+                     f"Monte Carlo: {y.size} joints within tolerance, β = {study.beta / DEG:g}°",
+                     out / "histogram.png")
+    if res.summary["contributions"] is not None:
+        contribution_figure(res.summary["contributions"]["share_of_mean"],
+                            "Contribution of each tolerance to the mean-square irregularity",
+                            out / "contributions.png", linear)
+    manifest = _manifest(study, args, time.perf_counter() - t0)
+    manifest["seed"] = args.seed
+    _write_json(out / "run.json", manifest)
+    if not args.quiet:
+        p = stats["percentiles"]
+        msg = (f"  {name}: mean {stats['mean']:.4g} %, P50 {p['P50']['value']:.4g} %, "
+               f"P95 {p['P95']['value']:.4g} %, P99 {p['P99']['value']:.4g} %")
+        if args.target is not None:
+            f = stats["fraction_above_target"]
+            msg += f"\n  above {args.target:g} %: {100 * f['value']:.1f} % of joints"
+        print(msg + f"\n  {summary['n_failed']} failed; wrote {out}/montecarlo.json, "
+              "samples.npz, histogram.png, contributions.png, run.json", file=sys.stderr)
+    return 0
+
+
+def _config_sets_method(path) -> bool:
+    if path is None:
+        return False
+    import tomllib
+
+    try:
+        return "method" in tomllib.loads(Path(path).read_text()).get("solver", {})
+    except (OSError, tomllib.TOMLDecodeError):
+        return False  # config.load reports it
+
+
 def cmd_init_config(args) -> int:
     from . import config
 
@@ -195,6 +366,37 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     s.add_argument("--quiet", action="store_true", help="no progress messages")
     s.set_defaults(func=cmd_simulate)
+    r = sub.add_parser(
+        "reproduce", help="the paper's whole study: figures, order spectra, results.md"
+    )
+    r.add_argument("--out", default="results/reproduce", help="output folder")
+    r.add_argument(
+        "--quick", action="store_true",
+        help="the same study on the quasi-static path (~2 min with compile; a smoke test)",
+    )
+    r.add_argument("--method", choices=METHODS, help="solution path (default dynamic)")
+    r.add_argument("--solver", choices=sorted(SOLVERS), help="dynamic integrator (default kvaerno4)")
+    r.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
+    r.add_argument("--quiet", action="store_true", help="no progress messages")
+    r.set_defaults(func=cmd_reproduce)
+    m = sub.add_parser("montecarlo", help="random errors within tolerances: distribution, "
+                       "percentiles, contributions")
+    m.add_argument("--config", help="TOML study file; [tolerances] gives the half-widths")
+    m.add_argument("--n", type=int, default=1000, help="number of samples (default 1000)")
+    m.add_argument("--beta", type=float, help="articulation angle [deg] (default 15)")
+    m.add_argument("--target", type=float, help="target irregularity [%%] for the fraction above")
+    m.add_argument("--metric", default="peak_to_peak", choices=["peak_to_peak", "rms",
+                   "max_abs", "order_1", "order_2"], help="irregularity metric (default p-p)")
+    m.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    m.add_argument("--chunk-size", type=int, default=64, help="samples per chunk (default 64)")
+    m.add_argument("--method", choices=METHODS, help="solution path (default quasistatic)")
+    m.add_argument("--linear-check", action="store_true",
+                   help="also the first-order (gradient) estimate of the contributions")
+    m.add_argument("--out", default="results/montecarlo", help="output folder")
+    m.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    m.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
+    m.add_argument("--quiet", action="store_true", help="no progress messages")
+    m.set_defaults(func=cmd_montecarlo)
     c = sub.add_parser("init-config", help="print a commented TOML template")
     c.set_defaults(func=cmd_init_config)
     return p
@@ -202,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = None if argv is None else list(argv)
     return args.func(args)
 
 

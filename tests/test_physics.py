@@ -35,7 +35,7 @@ def test_elastic_6x_grows_with_beta(runs):
     assert a[0] < a[1] < a[2]
 
 
-@pytest.mark.parametrize("case", ["flatness", "groove_radius"])
+@pytest.mark.parametrize("case", ["flatness", "groove_radius", "groove_inclination"])
 def test_axisymmetry_beta_zero(runs, case):
     """beta = 0: the whole joint turns rigidly; any error only gives a constant twist."""
     res = runs(case, 0.0)
