@@ -12,6 +12,8 @@ from .errors import Errors as Errors
 from .errors import paper_flatness as paper_flatness
 from .errors import paper_groove_inclination as paper_groove_inclination
 from .errors import paper_groove_radius as paper_groove_radius
+from .montecarlo import ToleranceSpec as ToleranceSpec
+from .montecarlo import monte_carlo as monte_carlo
 from .params import DEG as DEG
 from .params import MM as MM
 from .params import RPM as RPM

@@ -388,7 +388,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--metric", default="peak_to_peak", choices=["peak_to_peak", "rms",
                    "max_abs", "order_1", "order_2"], help="irregularity metric (default p-p)")
     m.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
-    m.add_argument("--chunk-size", type=int, default=64, help="samples per chunk (default 64)")
+    m.add_argument("--chunk-size", type=int, default=16,
+                   help="samples per chunk (default 16: the fastest measured, README)")
     m.add_argument("--method", choices=METHODS, help="solution path (default quasistatic)")
     m.add_argument("--linear-check", action="store_true",
                    help="also the first-order (gradient) estimate of the contributions")

@@ -83,10 +83,20 @@ SOLVER_KEYS = {
     "inertial": bool,  # quasistatic only: include the inertial loads of steady rotation
 }
 METHODS = [m.value for m in Method]
+# [tolerances] (Monte Carlo, allocation): half-width per error type, one number for all six
+# windows / grooves or a list of six; default: the paper's error sizes (ToleranceSpec.paper).
+TOLERANCE_KEYS = {
+    "cage_flatness_mm": (0.2, 5.0),  # default, upper limit
+    "inner_groove_radius_mm": (0.3, 5.0),
+    "outer_groove_radius_mm": (0.0, 5.0),
+    "inner_groove_inclination_deg": (0.5, 5.0),
+    "outer_groove_inclination_deg": (0.0, 5.0),
+}
 SECTIONS = {
     "joint": set(JOINT_KEYS) | {"cage_support"},
     "errors": set(ERROR_KEYS) | {"case"},
     "solver": set(SOLVER_KEYS),
+    "tolerances": set(TOLERANCE_KEYS) | {"distribution"},
 }
 
 
@@ -100,6 +110,7 @@ class Study:
     settings: SolverSettings | QuasiStaticSettings
     case: str
     resolved: dict
+    tolerances: "ToleranceSpec | None" = None
 
 
 def _suggest(key, allowed):
@@ -245,8 +256,42 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
     except ValueError as e:
         raise ConfigError(f"[solver] {e}") from None
 
-    resolved = {"joint": resolved_joint, "errors": resolved_err, "solver": resolved_solver}
-    return Study(params, errors, beta_deg * DEG, settings, case if errs else "ideal", resolved)
+    tolerances, resolved_tol = _tolerances(merged.get("tolerances", {}))
+    resolved = {"joint": resolved_joint, "errors": resolved_err, "solver": resolved_solver,
+                "tolerances": resolved_tol}
+    return Study(params, errors, beta_deg * DEG, settings, case if errs else "ideal", resolved,
+                 tolerances)
+
+
+def _tolerances(body: dict):
+    from .montecarlo import DISTRIBUTIONS, ToleranceSpec
+
+    dist = body.get("distribution", "uniform")
+    if dist not in DISTRIBUTIONS:
+        raise ConfigError(
+            f"[tolerances] distribution = {dist!r}; allowed: {', '.join(DISTRIBUTIONS)}"
+        )
+    values, resolved = {}, {"distribution": dist}
+    for key, (default, limit) in TOLERANCE_KEYS.items():
+        v = body.get(key, default)
+        unit = key.rsplit("_", 1)[1]
+        if isinstance(v, (list, tuple)):
+            if len(v) != N_BALLS:
+                raise ConfigError(
+                    f"[tolerances] {key} = {v!r}: expected one number or a list of {N_BALLS}"
+                )
+            arr = np.array([_number("tolerances", key, x) for x in v])
+        else:
+            arr = np.full(N_BALLS, _number("tolerances", key, v))
+        if np.any(arr < 0) or np.any(arr > limit):
+            shown = v if isinstance(v, (list, tuple)) else f"{float(v):g}"
+            raise ConfigError(
+                f"[tolerances] {key} = {shown} is out of range; allowed [0, {limit:g}] {unit} "
+                "(a half-width)"
+            )
+        values[key] = arr
+        resolved[key] = arr.tolist() if isinstance(v, (list, tuple)) else float(arr[0])
+    return ToleranceSpec.from_engineering(dist, **values), resolved
 
 
 def load(path: str | Path | None, overrides: dict | None = None) -> Study:
@@ -287,6 +332,16 @@ def template() -> str:
         f"{q.samples_per_revolution} quasistatic)",
         "inertial": "quasistatic: include the inertial loads of steady rotation",
     }
+    lines += [
+        "",
+        "[tolerances]",
+        "# Monte Carlo / allocation: half-width t of each error type (one number for all six",
+        "# windows / grooves, or a list of six); uniform in [-t, t], or normal with t = 3 sigma",
+        'distribution = "uniform"         # uniform | normal',
+    ]
+    for key, (default, limit) in TOLERANCE_KEYS.items():
+        unit = key.rsplit("_", 1)[1]
+        lines.append(f"{key} = {default!r:<10} # [{unit}] half-width, 0 .. {limit:g}")
     lines += ["", "[solver]"]
     for key in SOLVER_KEYS:
         v = values.get(key, getattr(d, key, None))

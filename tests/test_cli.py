@@ -44,6 +44,11 @@ def test_simulate_writes_summary_and_figure(tmp_path, runs):
         ("[solver]\nmethod = \"static\"\n", "allowed: dynamic, quasistatic"),
         ("[jiont]\n", "unknown section [jiont]; did you mean 'joint'"),
         ("[joint\n", "is not valid TOML"),
+        ("[tolerances]\ncage_flatness_mm = -0.2\n",
+         "[tolerances] cage_flatness_mm = -0.2 is out of range; allowed [0, 5] mm"),
+        ("[tolerances]\ncage_flat_mm = 0.2\n", "did you mean 'cage_flatness_mm'"),
+        ("[tolerances]\ndistribution = \"gauss\"\n", "allowed: uniform, normal"),
+        ("[tolerances]\ninner_groove_radius_mm = [1, 2]\n", "a list of 6"),
     ],
 )
 def test_bad_config_exits_2_with_one_line(tmp_path, capsys, toml, message):

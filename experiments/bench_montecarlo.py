@@ -1,0 +1,89 @@
+"""Monte Carlo throughput: the vmapped (and device-sharded) batch against a Python loop over
+single jitted simulations, in the same run, for several chunk sizes.
+
+    python experiments/bench_montecarlo.py            # quasi-static n = 256, dynamic n = 16
+    python experiments/bench_montecarlo.py --quick    # fewer chunk sizes
+
+Samples: the paper's error sizes as tolerances on every window and inner groove (flatness
++-0.2 mm, inner groove radius +-0.3 mm, inclination +-0.5 deg, uniform), beta = 15 deg.
+Each timing is the median of ``--repeats`` runs after a compile run (compile reported apart).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import jax
+import numpy as np
+
+import rzeppa_jax as rz
+from rzeppa_jax import montecarlo as mc
+from rzeppa_jax.quasistatic import irregularity
+
+from bench_quasistatic import timed  # noqa: E402  (same folder; median of repeats)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=256)
+    ap.add_argument("--n-dynamic", type=int, default=16)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    params, beta, spec = rz.JointParams(), 15 * rz.DEG, mc.ToleranceSpec.paper()
+    key = jax.random.key(0)
+    print(f"devices: {jax.devices()}")
+    rows = []
+
+    # --- quasi-static: Python loop over the jitted single-sample function
+    qs = rz.QuasiStaticSettings()
+    single = jax.jit(lambda e: irregularity(params, e, beta, qs)[0])
+    n_loop = 32
+    errs = [spec.sample(key, i) for i in range(n_loop)]
+    comp, med = timed(lambda: [single(e) for e in errs], repeats=args.repeats)
+    loop_rate = n_loop / med * 60
+    rows.append(("quasi-static", "Python loop (jit per sample)", "-", comp, loop_rate, 1.0))
+
+    chunks = (32, 128) if args.quick else (16, 64, 256)
+    for c in chunks:
+        ev = mc.make_evaluator(spec, params, beta, qs)
+        idx = np.arange(args.n)
+
+        def run(ev=ev, c=c):
+            return [ev(key, idx[i:i + c])["peak_to_peak"] for i in range(0, args.n, c)]
+
+        comp, med = timed(run, repeats=args.repeats)
+        rate = args.n / med * 60
+        rows.append(("quasi-static", f"vmap, chunk {c}", c, comp, rate, rate / loop_rate))
+        print(rows[-1], flush=True)
+
+    # --- dynamic (explicit Tsit5, the fast dynamic choice for studies): loop vs vmap
+    dyn = rz.SolverSettings(solver="tsit5", samples_per_revolution=128)
+    single_d = jax.jit(lambda e: rz.simulate(params, e, beta, dyn, throw=False).irregularity)
+    nd = args.n_dynamic
+    errs = [spec.sample(key, i) for i in range(nd)]
+    comp, med = timed(lambda: [single_d(e) for e in errs], repeats=1)
+    loop_d = nd / med * 60
+    rows.append(("dynamic Tsit5", "Python loop (jit per sample)", "-", comp, loop_d, 1.0))
+    for c in ((8,) if args.quick else (4, 16)):
+        ev = mc.make_evaluator(spec, params, beta, dyn)
+        idx = np.arange(nd)
+
+        def run(ev=ev, c=c):
+            return [ev(key, idx[i:i + c])["peak_to_peak"] for i in range(0, nd, c)]
+
+        comp, med = timed(run, repeats=1)
+        rate = nd / med * 60
+        rows.append(("dynamic Tsit5", f"vmap, chunk {c}", c, comp, rate, rate / loop_d))
+        print(rows[-1], flush=True)
+
+    print(f"\nMonte Carlo throughput, beta 15 deg, paper's tolerances; n = {args.n} "
+          f"(quasi-static), {nd} (dynamic); medians of {args.repeats} (dynamic: 1) runs\n")
+    print("| path | evaluation | chunk | compile s | samples / min | x loop |")
+    print("|---|---|---|---|---|---|")
+    for path, how, c, comp, rate, ratio in rows:
+        print(f"| {path} | {how} | {c} | {comp:.1f} | {rate:.0f} | {ratio:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

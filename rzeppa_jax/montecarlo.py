@@ -1,0 +1,514 @@
+"""Monte Carlo tolerance analysis: random errors within tolerances, vmapped and sharded.
+
+Sampling is reparameterised, ``errors = half_width * xi``, with ``xi`` drawn from a standard
+distribution by a key folded from the run's key and the sample's global index.  A sample's
+errors therefore depend only on (key, index): the same seed gives the same numbers whatever
+the chunk size, the device count or where an interrupted run resumed, and gradients with
+respect to the half-widths go through ``sample`` (the allocation issue uses that).
+
+Each chunk of sample indices is laid out over a one-axis device mesh ("batch") and the
+vmapped evaluation is jit-compiled with that sharding, so XLA partitions the batch over the
+devices.  (``shard_map``, where every device would run its own loops without waiting for the
+others' slowest sample, fails inside lineax's linear solves, lineax issue #185; with jit
+partitioning the devices agree on each Newton iteration count, which costs little because a
+chunk's samples take similar iteration counts.)  On several hosts the same code
+runs after ``jax.distributed.initialize()``: ``jax.devices()`` then spans every host, the
+index array is built with ``jax.make_array_from_callback`` (each process creates only its
+addressable shards) and the per-sample metrics are gathered with ``process_allgather``; only
+process 0 should write files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import metrics
+from .errors import FIELDS, N_BALLS, Errors
+from .params import DEG, MM, JointParams
+
+DISTRIBUTIONS = ("uniform", "normal")
+MAX_ORDER = 12
+# engineering name of each error field -> (Errors field, SI per unit, unit)
+SPEC_KEYS = {
+    "cage_flatness_mm": ("cage_flatness", MM, "mm"),
+    "inner_groove_radius_mm": ("inner_groove_radius", MM, "mm"),
+    "outer_groove_radius_mm": ("outer_groove_radius", MM, "mm"),
+    "inner_groove_inclination_deg": ("inner_groove_inclination", DEG, "deg"),
+    "outer_groove_inclination_deg": ("outer_groove_inclination", DEG, "deg"),
+}
+FIELD_KEY = {field: key for key, (field, _, _) in SPEC_KEYS.items()}
+METRICS = ("peak_to_peak", "rms", "max_abs", "order_1", "order_2")
+
+
+class ToleranceSpec(eqx.Module):
+    """Tolerance half-widths t (SI, one per window / groove, an ``Errors`` pytree of
+    differentiable leaves) and the distribution of each error type (static).
+
+    "uniform": error uniform in [-t, t]; "normal": normal with t = 3 sigma.  A field whose
+    half-widths are all zero is inactive (its errors are exactly zero).
+    """
+
+    half_width: Errors
+    distribution: tuple[str, ...] = eqx.field(static=True)
+
+    def __init__(self, half_width: Errors, distribution="uniform"):
+        if isinstance(distribution, str):
+            distribution = (distribution,) * len(FIELDS)
+        distribution = tuple(distribution)
+        if len(distribution) != len(FIELDS):
+            raise ValueError(
+                f"ToleranceSpec needs one distribution per error type ({len(FIELDS)}), got "
+                f"{len(distribution)}"
+            )
+        for f, d in zip(FIELDS, distribution):
+            if d not in DISTRIBUTIONS:
+                raise ValueError(
+                    f"ToleranceSpec distribution of {f} = {d!r}; allowed: {', '.join(DISTRIBUTIONS)}"
+                )
+        for f in FIELDS:
+            v = getattr(half_width, f)
+            if not isinstance(v, jax.core.Tracer) and np.any(np.asarray(v) < 0):
+                raise ValueError(
+                    f"tolerance half-width of {FIELD_KEY[f]} must be >= 0, got "
+                    f"{(np.asarray(v) / SPEC_KEYS[FIELD_KEY[f]][1]).tolist()}"
+                )
+        self.half_width = half_width
+        self.distribution = distribution
+
+    @classmethod
+    def from_engineering(cls, distribution="uniform", **half_widths) -> "ToleranceSpec":
+        """Half-widths in mm / deg by engineering name (``cage_flatness_mm=0.2``; a number
+        applies to all six windows / grooves, a list gives one each); others are zero."""
+        values = {}
+        for key, v in half_widths.items():
+            if key not in SPEC_KEYS:
+                import difflib
+
+                m = difflib.get_close_matches(key, SPEC_KEYS, n=1)
+                hint = f"; did you mean '{m[0]}'?" if m else f"; allowed: {', '.join(SPEC_KEYS)}"
+                raise ValueError(f"unknown tolerance {key!r}{hint}")
+            field, fac, unit = SPEC_KEYS[key]
+            arr = np.broadcast_to(np.asarray(v, dtype=float), (N_BALLS,)) if np.ndim(v) == 0 \
+                else np.asarray(v, dtype=float)
+            if arr.shape != (N_BALLS,):
+                raise ValueError(f"tolerance {key} needs 1 or {N_BALLS} values, got {arr.shape}")
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+                raise ValueError(
+                    f"tolerance {key} = {arr.tolist()} {unit}: half-widths must be finite and >= 0"
+                )
+            values[field] = arr * fac
+        return cls(Errors(**values), distribution)
+
+    @classmethod
+    def paper(cls) -> "ToleranceSpec":
+        """The paper's error sizes as tolerances on every window and inner groove,
+        independently: flatness +-0.2 mm, inner groove radius +-0.3 mm, inclination +-0.5 deg."""
+        return cls.from_engineering(
+            cage_flatness_mm=0.2, inner_groove_radius_mm=0.3, inner_groove_inclination_deg=0.5
+        )
+
+    @property
+    def active(self) -> tuple[str, ...]:
+        return tuple(f for f in FIELDS if np.any(np.asarray(getattr(self.half_width, f)) > 0))
+
+    def standard_sample(self, key) -> Errors:
+        """xi: uniform in [-1, 1] or normal with sigma 1/3, for each of the 30 entries."""
+        keys = jax.random.split(key, len(FIELDS))
+        xi = {}
+        for f, d, k in zip(FIELDS, self.distribution, keys):
+            if d == "uniform":
+                xi[f] = jax.random.uniform(k, (N_BALLS,), jnp.float64, -1.0, 1.0)
+            else:
+                xi[f] = jax.random.normal(k, (N_BALLS,), jnp.float64) / 3.0
+        return Errors(**xi)
+
+    def variance_factor(self) -> Errors:
+        """E[xi^2] of each entry: 1/3 (uniform on [-1, 1]) or 1/9 (normal, t = 3 sigma)."""
+        return Errors(**{f: jnp.full(N_BALLS, 1 / 3 if d == "uniform" else 1 / 9)
+                         for f, d in zip(FIELDS, self.distribution)})
+
+    def scale(self, xi: Errors) -> Errors:
+        return jax.tree.map(lambda t, x: t * x, self.half_width, xi)
+
+    def sample(self, key, index) -> Errors:
+        """The errors of sample ``index`` of the run keyed ``key`` (differentiable in t)."""
+        return self.scale(self.standard_sample(jax.random.fold_in(key, index)))
+
+    def to_engineering(self) -> dict:
+        out = {}
+        for key, (field, fac, _) in SPEC_KEYS.items():
+            out[key] = (np.asarray(getattr(self.half_width, field)) / fac).tolist()
+        out["distribution"] = dict(zip((FIELD_KEY[f] for f in FIELDS), self.distribution))
+        return out
+
+
+# ----------------------------------------------------------------------------- evaluation
+def signal_metrics(r, samples_per_revolution: int) -> dict:
+    """Per-sample irregularity metrics (dimensionless; % only at the edges)."""
+    c = metrics.order_components(r, samples_per_revolution, MAX_ORDER)
+    return {
+        "peak_to_peak": metrics.peak_to_peak(r),
+        "rms": metrics.rms(r),
+        "max_abs": jnp.max(jnp.abs(r[:-1])),
+        "order_1": jnp.abs(c[1]),
+        "order_2": jnp.abs(c[2]),
+        "orders": jnp.abs(c),
+    }
+
+
+def _one_sample(params, errors, beta, settings):
+    from .quasistatic import QuasiStaticSettings, irregularity
+    from .simulate import simulate
+
+    if isinstance(settings, QuasiStaticSettings):
+        r, result = irregularity(params, errors, beta, settings)
+        ok = result == optx.RESULTS.successful
+        spr = settings.samples_per_revolution
+    else:
+        import diffrax
+
+        res = simulate(params, errors, beta, settings, throw=False)
+        r = res.irregularity[-settings.samples_per_revolution - 1 :]
+        ok = (res.solver_result == diffrax.RESULTS.successful) & (
+            res.equilibrium_result == optx.RESULTS.successful
+        )
+        spr = settings.samples_per_revolution
+    out = signal_metrics(r, spr)
+    ok = ok & jnp.all(jnp.isfinite(r))
+    out["ok"] = ok
+    return out
+
+
+@eqx.filter_jit
+def _evaluate_batch(params, spec: ToleranceSpec, beta, settings, key_data, idx):
+    """Per-sample metrics and standard samples of the global sample indices ``idx`` (vmap;
+    compiled once per chunk shape, settings and device layout)."""
+    key = jax.random.wrap_key_data(key_data)
+
+    def one(i):
+        xi = spec.standard_sample(jax.random.fold_in(key, i))
+        out = _one_sample(params, spec.scale(xi), beta, settings)
+        out["xi"] = jnp.concatenate([getattr(xi, f) for f in FIELDS])
+        return out
+
+    return jax.vmap(one)(idx)
+
+
+def make_evaluator(spec: ToleranceSpec, params: JointParams, beta, settings, devices=None):
+    """(key, global sample indices of one chunk) -> per-sample metrics and the standard
+    samples xi (host arrays), the chunk partitioned over ``devices`` (default: all)."""
+    devices = jax.devices() if devices is None else list(devices)
+    mesh = Mesh(np.asarray(devices), ("batch",))
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    as_array = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    consts = jax.device_put(jax.tree.map(as_array, (params, spec, beta, settings)), replicated)
+
+    def evaluate(key, indices: np.ndarray) -> dict:
+        indices = np.asarray(indices, dtype=np.int64)
+        if indices.size % len(devices):
+            raise ValueError(f"a chunk of {indices.size} samples does not split over "
+                             f"{len(devices)} devices")
+        idx = jax.make_array_from_callback(indices.shape, sharding, lambda s: indices[s])
+        kd = jax.device_put(jax.random.key_data(key), replicated)
+        out = _evaluate_batch(*consts, kd, idx)
+        return {k: _to_host(v) for k, v in out.items()}
+
+    evaluate.n_devices = len(devices)
+    return evaluate
+
+
+def _to_host(x):
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        x = multihost_utils.process_allgather(x, tiled=True)
+    return np.asarray(x)
+
+
+# ----------------------------------------------------------------------------- statistics
+def bootstrap_percentiles(y, qs, n_boot=1000, level=0.95, seed=0):
+    """Percentiles of y and their percentile-bootstrap confidence intervals."""
+    y = np.asarray(y, float)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, y.size, size=(n_boot, y.size))
+    boot = np.percentile(y[idx], qs, axis=1)  # (len(qs), n_boot)
+    a = (1 - level) / 2
+    lo, hi = np.quantile(boot, [a, 1 - a], axis=1)
+    return {f"P{q:g}": {"value": float(np.percentile(y, q)), "ci": [float(l_), float(h_)]}
+            for q, l_, h_ in zip(qs, lo, hi)}
+
+
+def wilson_interval(k: int, n: int, level=0.95):
+    """Wilson score interval of a binomial fraction k / n."""
+    from statistics import NormalDist
+
+    z = NormalDist().inv_cdf(0.5 + level / 2)
+    p = k / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return [lo, hi]
+
+
+def statistics(y, target=None, n_boot=1000, seed=0) -> dict:
+    """mean, std, P50/P95/P99 with 95 % bootstrap CIs, fraction above target (Wilson CI)."""
+    y = np.asarray(y, float)
+    out = {
+        "n": int(y.size),
+        "mean": float(np.mean(y)),
+        "std": float(np.std(y, ddof=1)) if y.size > 1 else 0.0,
+        "min": float(np.min(y)),
+        "max": float(np.max(y)),
+        "percentiles": bootstrap_percentiles(y, (50, 95, 99), n_boot, seed=seed),
+    }
+    if target is not None:
+        k = int(np.sum(y > target))
+        out["target"] = float(target)
+        out["fraction_above_target"] = {"value": k / y.size, "ci": wilson_interval(k, y.size)}
+    return out
+
+
+def contributions(xi: np.ndarray, y: np.ndarray, spec: ToleranceSpec) -> dict:
+    """Share of each tolerance in the mean of y (a mean-square irregularity), by regression
+    of y on the squared standard samples xi_i^2 of the active entries.
+
+    For independent zero-mean errors and a response r linear in them, E[ms(r)] =
+    sum_i sigma_i^2 <g_i^2>: each entry adds its own term and the cross terms average out, so
+    the regression coefficient of xi_i^2 times E[xi_i^2] is entry i's part of E[y].  What the
+    entries leave out (the intercept) is the nonlinear remainder, reported as "other".
+    """
+    var = np.concatenate([np.asarray(getattr(spec.variance_factor(), f)) for f in FIELDS])
+    cols = [j for j, f in enumerate(np.repeat(FIELDS, N_BALLS)) if f in spec.active]
+    X = np.column_stack([np.ones(len(y))] + [xi[:, j] ** 2 for j in cols])
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    total = float(np.mean(y))
+    share = {}
+    for f in spec.active:
+        js = [i for i, j in enumerate(cols) if FIELDS[j // N_BALLS] == f]
+        share[FIELD_KEY[f]] = float(sum(coef[1 + i] * var[cols[i]] for i in js) / total)
+    share["other"] = float(coef[0] / total)
+    pred = X @ coef
+    r2 = 1 - np.sum((y - pred) ** 2) / np.sum((y - np.mean(y)) ** 2)
+    return {"share_of_mean": share, "r2": float(r2)}
+
+
+def linear_contributions(spec: ToleranceSpec, params, beta, settings=None) -> dict:
+    """The same shares from the first-order response at zero error: the Jacobian G of the
+    irregularity trace with respect to the 30 errors (implicit differentiation of the
+    quasi-static path, exact where every ball stays loaded), E[ms] = sum_i t_i^2 E[xi_i^2]
+    <G_i^2>.  The cross-check of ``contributions`` for small tolerances."""
+    from .quasistatic import QuasiStaticSettings, irregularity
+
+    settings = QuasiStaticSettings() if settings is None else settings
+    flat0 = jnp.zeros(len(FIELDS) * N_BALLS)
+
+    def trace(flat):
+        e = Errors(**{f: flat[i * N_BALLS:(i + 1) * N_BALLS] for i, f in enumerate(FIELDS)})
+        return irregularity(params, e, beta, settings)[0][:-1]
+
+    g = np.asarray(jax.jit(jax.jacfwd(trace))(flat0))  # (n_theta, 30)
+    t = np.concatenate([np.asarray(getattr(spec.half_width, f)) for f in FIELDS])
+    var = np.concatenate([np.asarray(getattr(spec.variance_factor(), f)) for f in FIELDS])
+    term = t**2 * var * np.mean(g**2, axis=0)
+    total = float(np.sum(term))
+    share = {FIELD_KEY[f]: float(np.sum(term[i * N_BALLS:(i + 1) * N_BALLS]) / total)
+             for i, f in enumerate(FIELDS) if f in spec.active}
+    return {"share_of_mean": share, "mean_square": total}
+
+
+# ----------------------------------------------------------------------------- the run
+@dataclasses.dataclass
+class MonteCarloResult:
+    """Per-sample metrics (dimensionless) and standard samples xi (n, 30), plus summary."""
+
+    samples: dict
+    ok: np.ndarray
+    xi: np.ndarray
+    summary: dict
+
+
+def _manifest(spec, n, seed, beta, chunk_size, params, settings) -> dict:
+    leaves = jax.tree.leaves((params, settings))
+    h = hashlib.sha256()
+    for x in leaves:
+        h.update(np.asarray(x, dtype=float).tobytes())
+    h.update(repr((type(settings).__name__, jax.tree.structure((params, settings)))).encode())
+    return {
+        "spec": spec.to_engineering(),
+        "n": int(n),
+        "seed": int(seed),
+        "beta_deg": float(beta) / DEG,
+        "chunk_size": int(chunk_size),
+        "model_hash": h.hexdigest()[:16],
+    }
+
+
+def _write_npz(path: Path, **arrays):
+    tmp = path.with_name(path.name + ".part.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)  # atomic: a killed run never leaves a half-written chunk
+
+
+def monte_carlo(
+    spec: ToleranceSpec,
+    n: int,
+    seed: int = 0,
+    beta=15.0 * DEG,
+    params: JointParams | None = None,
+    settings=None,
+    chunk_size: int = 16,
+    target: float | None = None,
+    metric: str = "peak_to_peak",
+    out_dir: str | Path | None = None,
+    resume: bool = False,
+    max_chunks: int | None = None,
+    devices=None,
+    progress: bool = False,
+) -> MonteCarloResult:
+    """Draw ``n`` error sets within ``spec`` and evaluate their irregularity.
+
+    Args:
+        spec: tolerances.  seed: the run's PRNG seed (sample i uses fold_in(key(seed), i)).
+        beta: articulation angle [rad].  settings: ``QuasiStaticSettings`` (default, fast) or
+            ``SolverSettings`` (time integration).
+        chunk_size: samples per evaluation (rounded up to a multiple of the device count);
+            memory grows linearly with it.
+        target: irregularity threshold (dimensionless, for ``metric``) for the fraction above.
+        out_dir: if given, each chunk is saved there as it completes (atomically), with a
+            manifest; ``resume=True`` reuses the chunks already there (the manifest must match).
+        max_chunks: stop after this many new chunks (for tests of resuming).
+    Failed samples (equilibrium or integration not converged) are kept, flagged in ``ok``, and
+    left out of the statistics; their count is reported.
+    """
+    from .quasistatic import QuasiStaticSettings
+    from .simulate import check_beta
+
+    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"number of samples n = {n!r}; allowed: an integer >= 1")
+    if not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"chunk_size = {chunk_size!r}; allowed: an integer >= 1")
+    if metric not in METRICS:
+        raise ValueError(f"metric = {metric!r}; allowed: {', '.join(METRICS)}")
+    if not spec.active:
+        raise ValueError("the tolerance specification has no active tolerance (all zero)")
+    params = JointParams() if params is None else params
+    settings = QuasiStaticSettings() if settings is None else settings
+    check_beta(beta, params)
+    devices = jax.devices() if devices is None else list(devices)
+    nd = len(devices)
+    chunk = int(math.ceil(chunk_size / nd) * nd)
+    n_chunks = int(math.ceil(n / chunk))
+    key = jax.random.key(seed)
+    manifest = _manifest(spec, n, seed, beta, chunk, params, settings)
+
+    chunk_dir = None
+    if out_dir is not None:
+        chunk_dir = Path(out_dir) / "chunks"
+        chunk_dir.mkdir(parents=True, exist_ok=True)
+        mpath = chunk_dir / "manifest.json"
+        if mpath.exists():
+            old = json.loads(mpath.read_text())
+            if not resume:
+                raise FileExistsError(
+                    f"{str(chunk_dir)!r} holds chunks of an earlier run; pass resume=True "
+                    "(--resume) to continue it, or use another output folder"
+                )
+            if old != manifest:
+                diff = [k for k in manifest if old.get(k) != manifest[k]]
+                raise ValueError(
+                    f"cannot resume: the run in {str(chunk_dir)!r} differs in {', '.join(diff)}"
+                )
+        mpath.write_text(json.dumps(manifest, indent=1) + "\n")
+
+    evaluate = None
+    parts, new = [], 0
+    clock = [time.perf_counter(), time.perf_counter()]
+    for c in range(n_chunks):
+        path = None if chunk_dir is None else chunk_dir / f"chunk_{c:05d}.npz"
+        if path is not None and path.exists():
+            with np.load(path) as z:
+                parts.append({k: z[k] for k in z.files})
+            continue
+        if max_chunks is not None and new >= max_chunks:
+            break
+        if evaluate is None:
+            evaluate = make_evaluator(spec, params, beta, settings, devices)
+        idx = np.arange(c * chunk, (c + 1) * chunk)
+        out = evaluate(key, idx)
+        out["index"] = idx
+        if path is not None:
+            _write_npz(path, **out)
+        parts.append(out)
+        new += 1
+        if progress:
+            _progress(c + 1, n_chunks, clock, new)
+    if progress and sys.stderr.isatty():
+        print(file=sys.stderr)
+    if not parts:
+        raise RuntimeError("no chunk was evaluated")
+    cat = {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
+    done = int(cat["index"].size)
+    ok = cat.pop("ok").astype(bool)
+    xi = cat.pop("xi")
+    cat.pop("index")
+    y = cat[metric][ok]
+    summary = {
+        "manifest": manifest,
+        "metric": metric,
+        "n_requested": int(n),
+        "n_done": done,
+        "complete": done == n,
+        "n_failed": int(np.sum(~ok)),
+        "devices": nd,
+        "chunk_size": chunk,
+        "statistics": statistics(y, target, seed=seed) if y.size else None,
+        "contributions": contributions(xi[ok], cat["rms"][ok] ** 2, spec)
+        if y.size > 4 * len(spec.active) * N_BALLS else None,
+    }
+    return MonteCarloResult(samples=cat, ok=ok, xi=xi, summary=summary)
+
+
+def _progress(done, total, t_first, new):
+    """A one-line bar with the time left, in a terminal only (quiet in logs).  The rate is
+    measured after the first new chunk, whose time is mostly compilation."""
+    if not sys.stderr.isatty():
+        return
+    el = time.perf_counter() - t_first[0]
+    if new == 1:
+        t_first[1] = time.perf_counter()
+        left = "?"
+    else:
+        rate = (time.perf_counter() - t_first[1]) / (new - 1)
+        left = f"{rate * (total - done):.0f}"
+    bar = "#" * int(30 * done / total)
+    print(f"\r  chunks [{bar:<30s}] {done}/{total}  {el:6.0f} s elapsed, ~{left:>4s} s left",
+          end="", file=sys.stderr, flush=True)
+
+
+__all__ = [
+    "ToleranceSpec",
+    "MonteCarloResult",
+    "monte_carlo",
+    "make_evaluator",
+    "statistics",
+    "contributions",
+    "linear_contributions",
+    "wilson_interval",
+    "bootstrap_percentiles",
+]

@@ -1,0 +1,189 @@
+"""Monte Carlo: the vmapped, sharded batch against single simulations, device-count
+independence, resuming, the statistics against known distributions, and bad input."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+import rzeppa_jax as rz
+from rzeppa_jax import cli
+from rzeppa_jax import montecarlo as mc
+
+SEED = 7
+CHUNK = 4  # every test uses this chunk shape: one compilation of the batch for the session
+BETA = 15 * rz.DEG
+
+
+@pytest.fixture(scope="session")
+def spec():
+    # the paper's error sizes as tolerances: some balls unload, the hard case for the solver
+    return mc.ToleranceSpec.paper()
+
+
+@pytest.fixture(scope="session")
+def mc_reference(spec, params):
+    """8 samples in 2 chunks, one device, no files."""
+    return mc.monte_carlo(spec, 8, SEED, BETA, params, chunk_size=CHUNK)
+
+
+def test_vmapped_batch_equals_single_simulations(spec, params, mc_reference, qs_runs):
+    """Each sample's metrics equal those of the same errors simulated alone with
+    rz.simulate (the quasi-static program of the other tests): 1e-10 relative (both solve to
+    1e-8 N m from the same start; batched and single linear algebra may differ in the last
+    bits)."""
+    qs_runs("ideal", 15.0)
+    assert mc_reference.ok.all()
+    key = jax.random.key(SEED)
+    for i in (0, 5):
+        res = rz.simulate(params, spec.sample(key, i), BETA, rz.QuasiStaticSettings())
+        m = mc.signal_metrics(res.irregularity, res.samples_per_revolution)
+        for name in mc.METRICS:
+            np.testing.assert_allclose(mc_reference.samples[name][i], float(m[name]),
+                                       rtol=1e-10, err_msg=name)
+    # the errors really are t * xi within the tolerance: every standard sample in [-1, 1]
+    assert np.all(np.abs(mc_reference.xi) <= 1.0)
+    assert mc_reference.samples["peak_to_peak"].min() > 1e-4  # a real irregularity
+
+
+def test_same_numbers_on_two_forced_host_devices(tmp_path, mc_reference):
+    """The same seed on 2 (forced host) devices gives the numbers of 1 device: each sample's
+    errors depend only on (seed, index) (bit for bit), and its solve only on its own errors
+    (to 1e-12)."""
+    script = textwrap.dedent(f"""
+        import jax, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        from rzeppa_jax import montecarlo as mc
+        assert len(jax.devices()) == 2, jax.devices()
+        r = mc.monte_carlo(mc.ToleranceSpec.paper(), 8, {SEED}, {BETA!r}, chunk_size={CHUNK})
+        np.savez({str(tmp_path / "two.npz")!r}, xi=r.xi, ok=r.ok,
+                 **{{k: v for k, v in r.samples.items()}})
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                          text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    two = np.load(tmp_path / "two.npz")
+    np.testing.assert_array_equal(two["xi"], mc_reference.xi)
+    # 1e-12 of each sample's signal (its peak-to-peak): the batch is split differently (2
+    # per device instead of 4), so XLA's vectorised loops may round differently in the last
+    # bits, and a small spectral amplitude carries the round-off of the whole signal
+    # (measured: order 2 of sample 4 differs by 1.9e-16 = 1.7e-12 of itself, 1.6e-13 of p-p)
+    scale = mc_reference.samples["peak_to_peak"]
+    for name in mc.METRICS:
+        diff = np.abs(two[name] - mc_reference.samples[name])
+        assert np.all(diff <= 1e-12 * scale), (name, np.max(diff / scale))
+
+
+def test_resume_gives_the_uninterrupted_result(tmp_path, spec, params, mc_reference):
+    out = tmp_path / "run"
+    part = mc.monte_carlo(spec, 8, SEED, BETA, params, chunk_size=CHUNK, out_dir=out,
+                          max_chunks=1)
+    assert part.summary["n_done"] == CHUNK and not part.summary["complete"]
+    with pytest.raises(FileExistsError, match="pass resume=True"):
+        mc.monte_carlo(spec, 8, SEED, BETA, params, chunk_size=CHUNK, out_dir=out)
+    with pytest.raises(ValueError, match="cannot resume: .* differs in seed"):
+        mc.monte_carlo(spec, 8, SEED + 1, BETA, params, chunk_size=CHUNK, out_dir=out,
+                       resume=True)
+    full = mc.monte_carlo(spec, 8, SEED, BETA, params, chunk_size=CHUNK, out_dir=out,
+                          resume=True)
+    assert full.summary["complete"]
+    for name in mc.METRICS:
+        np.testing.assert_array_equal(full.samples[name], mc_reference.samples[name])
+    assert full.summary["statistics"] == mc_reference.summary["statistics"]
+
+
+def test_percentile_and_fraction_intervals_cover_the_truth():
+    """On 200 synthetic data sets (exponential, n = 400) the 95 % intervals of P50, P95 and
+    the fraction above a target contain the true value in 88-99 % of the sets (a 95 %
+    interval should; 200 draws of a 95 % coverage land in 91-98 % with probability 0.99, and
+    the percentile bootstrap is a little anti-conservative at P95)."""
+    rng = np.random.default_rng(1)
+    true = {"P50": np.log(2.0), "P95": np.log(20.0)}
+    target = 2.0
+    frac_true = np.exp(-target)
+    hits = {"P50": 0, "P95": 0, "frac": 0}
+    n_sets = 200
+    for s in range(n_sets):
+        y = rng.exponential(size=400)
+        st = mc.statistics(y, target, n_boot=400, seed=s)
+        for k in ("P50", "P95"):
+            lo, hi = st["percentiles"][k]["ci"]
+            hits[k] += lo <= true[k] <= hi
+        lo, hi = st["fraction_above_target"]["ci"]
+        hits["frac"] += lo <= frac_true <= hi
+    for k, h in hits.items():
+        assert 0.88 <= h / n_sets <= 0.99, (k, h / n_sets)
+
+
+def test_contributions_recover_known_shares():
+    """A response linear in the errors, r(theta) = sum_i e_i g_i(theta): the share of each
+    error type in the mean square is known exactly (sum over its entries of t^2 E[xi^2]
+    <g^2>); the regression on xi^2 recovers it to sampling accuracy (2000 samples: ~2 %)."""
+    spec = mc.ToleranceSpec.from_engineering(cage_flatness_mm=0.1, inner_groove_radius_mm=0.2)
+    rng = np.random.default_rng(0)
+    n, nth = 2000, 64
+    g = rng.standard_normal((nth, 30))
+    xi = rng.uniform(-1, 1, (n, 30))
+    t = np.concatenate([np.asarray(getattr(spec.half_width, f)) for f in mc.FIELDS])
+    r = (xi * t) @ g.T
+    y = np.mean(r**2, axis=1)
+    est = mc.contributions(xi, y, spec)["share_of_mean"]
+    term = t**2 / 3 * np.mean(g**2, axis=0)
+    exact = {"cage_flatness_mm": term[:6].sum() / term.sum(),
+             "inner_groove_radius_mm": term[6:12].sum() / term.sum()}
+    for k, v in exact.items():
+        assert abs(est[k] - v) < 0.03, (k, est[k], v)
+    assert abs(est["other"]) < 0.03
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda: mc.ToleranceSpec.from_engineering(cage_flatness_mm=-0.1),
+         "cage_flatness_mm = .* half-widths must be finite and >= 0"),
+        (lambda: mc.ToleranceSpec.from_engineering(cage_flatnes_mm=0.1),
+         "unknown tolerance 'cage_flatnes_mm'; did you mean 'cage_flatness_mm'"),
+        (lambda: mc.ToleranceSpec.from_engineering("triangular", cage_flatness_mm=0.1),
+         "distribution of cage_flatness = 'triangular'; allowed: uniform, normal"),
+        (lambda: mc.monte_carlo(mc.ToleranceSpec.paper(), 0), "n = 0; allowed: an integer >= 1"),
+        (lambda: mc.monte_carlo(mc.ToleranceSpec.from_engineering(), 4),
+         "no active tolerance"),
+    ],
+)
+def test_bad_specs_are_refused(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_montecarlo_cli_writes_results_and_resumes(tmp_path, mc_reference):
+    """`rzeppa montecarlo` from a TOML file: the same numbers as the library call (same seed,
+    same chunking), every promised file, and --resume of a complete run re-runs nothing."""
+    cfg = tmp_path / "mc.toml"
+    cfg.write_text("[joint]\narticulation_deg = 15\n[tolerances]\ndistribution = \"uniform\"\n"
+                   "cage_flatness_mm = 0.2\ninner_groove_radius_mm = 0.3\n"
+                   "inner_groove_inclination_deg = 0.5\n")  # the paper's sizes
+    out = tmp_path / "out"
+    argv = ["montecarlo", "--config", str(cfg), "--method", "quasistatic", "--n", "8",
+            "--chunk-size", str(CHUNK), "--seed", str(SEED), "--target", "0.1", "--out",
+            str(out), "--quiet"]
+    assert cli.main(argv) == 0
+    s = json.loads((out / "montecarlo.json").read_text())
+    np.testing.assert_allclose(
+        s["statistics"]["mean"], 100 * np.mean(mc_reference.samples["peak_to_peak"]), rtol=1e-12
+    )
+    assert s["unit"] == "%" and s["n_failed"] == 0
+    f = s["statistics"]["fraction_above_target"]
+    assert f["value"] == np.mean(100 * mc_reference.samples["peak_to_peak"] > 0.1)
+    for name in ("samples.npz", "histogram.png", "run.json"):
+        assert (out / name).stat().st_size > 1000, name
+    z = np.load(out / "samples.npz")
+    np.testing.assert_allclose(z["cage_flatness_mm"], mc_reference.xi[:, :6] * 0.2, rtol=1e-15)
+    assert cli.main(argv) == 2  # never silently overwrite a run
+    assert cli.main(argv + ["--resume"]) == 0
