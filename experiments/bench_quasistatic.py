@@ -76,8 +76,8 @@ def single_path_table(rows, qs_metric, params, errors, beta, args):
             rows.append((f"{name}, value+grad",
                          *timed(jax.jit(jax.value_and_grad(dyn_metric)), errors, repeats=3)))
     base = rows[0][2]
-    print(f"\nflatness joint, beta = 15 deg: one revolution's mean square irregularity "
-          f"(dynamic: settle + measure revolution)")
+    print("\nflatness joint, beta = 15 deg: one revolution's mean square irregularity "
+          "(dynamic: settle + measure revolution)")
     print(f"{'path':34s} {'compile s':>9s} {'run s':>8s} {'x quasi-static value':>21s}")
     for name, comp, med in rows:
         print(f"{name:34s} {comp:9.1f} {med:8.3f} {med / base:21.1f}")

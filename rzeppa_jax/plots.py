@@ -286,3 +286,38 @@ def contribution_figure(shares: dict, title: str, path, linear: dict | None = No
     ax.grid(alpha=0.3, axis="x")
     ax.legend(fontsize=8)
     _save(fig, path)
+
+
+# ------------------------------------------------------------------ sensitivities
+def sensitivity_figure(tab: dict, title: str, path):
+    """Left: order-1 / order-2 excitation per unit error at the ideal joint (mean over the
+    six grooves); right: gradient of the metric per entry at the perturbed state."""
+    exc = tab["ideal"]["excitation"]
+    names = list(exc)
+    y = np.arange(len(names))
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.8), constrained_layout=True)
+    for i, k in enumerate(("order_1", "order_2")):
+        ax1.barh(y + 0.38 * i, [np.mean(exc[n][k]) for n in names], 0.38,
+                 label=k.replace("_", " "), color=f"C{i}")
+    ax1.set_yticks(y + 0.19, [f"{n} [{exc[n]['unit']}]" for n in names], fontsize=8)
+    ax1.invert_yaxis()
+    ax1.set_xscale("log")
+    ax1.set_xlabel("|d c_k / d error| [% of irregularity per unit]")
+    ax1.set_title("Ideal joint: first-order excitation", fontsize=10)
+    ax1.legend(fontsize=8)
+    ax1.grid(alpha=0.3, axis="x", which="both")
+    grad = tab["perturbed"]["gradient"]
+    labels, vals = [], []
+    for n in names:
+        for j, v in enumerate(grad[n]["gradient"]):
+            labels.append(f"{n} {j + 1}")
+            vals.append(v)
+    yy = np.arange(len(labels))
+    ax2.barh(yy, vals, color=["C3" if v > 0 else "C0" for v in vals])
+    ax2.set_yticks(yy, labels, fontsize=5)
+    ax2.invert_yaxis()
+    ax2.set_xlabel(f"d {tab['perturbed']['metric']} / d error [% per mm or per deg]")
+    ax2.set_title(f"Perturbed joint ({tab['perturbed_case']}): gradient", fontsize=10)
+    ax2.grid(alpha=0.3, axis="x")
+    fig.suptitle(title, fontsize=11)
+    _save(fig, path)

@@ -85,6 +85,13 @@ class SolverSettings(eqx.Module):
         critical, decaying by ~1e-7 per revolution at 1000 rpm) has died out.
     measure_revolutions, samples_per_revolution: the output grid (whole revolutions, uniform in
         the input angle, so order spectra are exact DFTs).
+    checkpoints: reverse-mode memory of ``diffrax.RecursiveCheckpointAdjoint``: None stores
+        every step up to ``max_steps`` (fastest, most memory); k stores k states and
+        recomputes the rest (see ``sensitivity`` and README for the measured trade-off).
+    fixed_steps: if set, that many constant steps per revolution instead of step-size
+        control (rtol / atol then unused): the solution is then a smooth function of every
+        input, so its reverse-mode gradient is the exact derivative of the very function
+        evaluated, with no noise from accepted/rejected steps (``sensitivity``).
     """
 
     rtol: float = 1e-5
@@ -96,6 +103,8 @@ class SolverSettings(eqx.Module):
     samples_per_revolution: int = eqx.field(static=True, default=360)
     max_steps: int = eqx.field(static=True, default=40_000)
     solver: str = eqx.field(static=True, default="kvaerno4")
+    checkpoints: int | None = eqx.field(static=True, default=None)
+    fixed_steps: int | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         for name in ("rtol", "atol", "newton_rtol", "newton_atol"):
@@ -111,6 +120,19 @@ class SolverSettings(eqx.Module):
             raise ValueError(
                 f"SolverSettings.samples_per_revolution = {self.samples_per_revolution}; at "
                 "least 32 are needed to resolve orders up to 12 without aliasing"
+            )
+        if self.fixed_steps is not None and not (
+            64 <= self.fixed_steps
+            and self.fixed_steps * (self.settle_revolutions + self.measure_revolutions)
+            <= self.max_steps
+        ):
+            raise ValueError(
+                f"SolverSettings.fixed_steps = {self.fixed_steps} per revolution; allowed: "
+                f">= 64 and, over all revolutions, <= max_steps = {self.max_steps}"
+            )
+        if self.checkpoints is not None and self.checkpoints < 1:
+            raise ValueError(
+                f"SolverSettings.checkpoints = {self.checkpoints}; allowed: None or >= 1"
             )
         if self.solver not in SOLVERS:
             raise ValueError(
@@ -346,19 +368,24 @@ def _simulate(params: JointParams, errors: Errors, beta, settings: SolverSetting
     ts = th_start + (th_end - th_start) * jnp.arange(n + 1) / n
 
     solver = SOLVERS[settings.solver](settings)
+    if settings.fixed_steps is None:
+        controller, dt0 = diffrax.PIDController(
+            rtol=settings.rtol, atol=settings.atol, pcoeff=0.3, icoeff=0.4
+        ), 1e-3
+    else:
+        controller, dt0 = diffrax.ConstantStepSize(), rev / settings.fixed_steps
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(augmented_vector_field),
         solver,
         t0=0.0,
         t1=th_end,
-        dt0=1e-3,
+        dt0=dt0,
         y0=jnp.concatenate([z0, jnp.zeros(2)]),
         args=model,
         saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(
-            rtol=settings.rtol, atol=settings.atol, pcoeff=0.3, icoeff=0.4
-        ),
+        stepsize_controller=controller,
         max_steps=settings.max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=settings.checkpoints),
         throw=False,
     )
 

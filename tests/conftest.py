@@ -53,18 +53,11 @@ def qs_runs(params):
 
 @pytest.fixture(scope="session")
 def dyn_metric(params):
-    """Jitted value_and_grad of the mean square irregularity through diffeqsolve, at 15 deg,
-    with aux (solver result, ball-groove forces).  Explicit Tsit5 and no settle revolution
-    keep the compile short: the start is already on the quasi-static path with its dynamic
-    correction, so the transient is tiny; 64 samples resolve the mean square of content up
-    to order 31 exactly."""
-    settings = rz.SolverSettings(
-        settle_revolutions=0, measure_revolutions=1, samples_per_revolution=64, solver="tsit5",
-        max_steps=20_000,
-    )
+    """Mean-square irregularity at 15 deg and its gradient through diffeqsolve (a
+    ``Sensitivity``): the sensitivity module's one compiled program (Tsit5 at constant steps,
+    ``GRADIENT_SETTINGS``), shared with tests/test_sensitivity.py, so one compile serves
+    every reverse-mode test.  Raises SimulationError if the solve fails."""
+    from rzeppa_jax import sensitivity
 
-    def metric(e):
-        res = rz.simulate(params, e, 15 * rz.DEG, settings, throw=False)
-        return mean_square(res), (res.solver_result, res.obs.ball_groove_force)
-
-    return jax.jit(jax.value_and_grad(metric, has_aux=True))
+    metric = sensitivity.Metric("mean_square")
+    return lambda e: sensitivity.value_and_grad(params, e, 15 * rz.DEG, metric)

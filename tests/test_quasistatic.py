@@ -1,7 +1,6 @@
 """The kineto-static path (issue 3): an independent solution checked against the dynamic one,
 exact statics, implicit-differentiation gradients, and its failure report."""
 
-import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -149,6 +148,7 @@ def test_implicit_gradient_matches_finite_differences(qs_metric, case):
 
 
 @pytest.mark.parametrize("case, scale", [("groove_radius", 1.0), ("groove_inclination", 0.1)])
+@pytest.mark.xdist_group("sensitivity")  # shares the one reverse-mode program
 def test_implicit_gradient_matches_dynamic_gradient(params, qs_runs, qs_metric, dyn_metric,
                                                     case, scale):
     """The same gradient through the time integration (reverse mode through diffeqsolve)
@@ -166,8 +166,7 @@ def test_implicit_gradient_matches_dynamic_gradient(params, qs_runs, qs_metric, 
     res = rz.simulate(params, errors, 15 * rz.DEG, rz.QuasiStaticSettings())
     assert float(jnp.min(res.obs.ball_groove_force)) > 2.0
     _, g_s = qs_metric[1](errors)
-    (_, (result, _)), g_d = dyn_metric(errors)
-    assert bool(result == diffrax.RESULTS.successful)
+    g_d = dyn_metric(errors).errors
     g_s, g_d = _flat(g_s), _flat(g_d)
     assert np.linalg.norm(g_s - g_d) < 0.02 * np.linalg.norm(g_d)
 

@@ -1,6 +1,5 @@
 """No NaN (values or gradients), and clear errors for bad input."""
 
-import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -45,20 +44,23 @@ def test_vector_field_jacobian_finite_where_springs_cross_zero(case):
         assert np.all(np.isfinite(np.asarray(leaf)))
 
 
-def test_gradient_through_simulation_is_finite(params, dyn_metric):
+@pytest.mark.xdist_group("sensitivity")  # shares the one reverse-mode program
+def test_gradient_through_simulation_is_finite(params, qs_runs, dyn_metric):
     """d(irregularity metric)/d(errors) through diffeqsolve: finite at the ideal joint (where
     deflection rates of the unloaded start cross zero) and for the paper's inclination error,
     under which ball-ball forces fall to a few newtons (a ball almost fully unloads, measured
-    ~2 N against 188 N nominal).  Explicit Tsit5 keeps this test's compile short (shared
-    fixture); the model functions differentiated are the same for every solver."""
+    ~2 N against 188 N nominal).  The shared constant-step Tsit5 program (one compile for
+    every reverse-mode test); the model functions differentiated are the same for every
+    solver."""
     for errors in (rz.Errors(), rz.paper_groove_inclination()):
-        (value, (result, f_bb)), grad = dyn_metric(errors)
-        assert bool(result == diffrax.RESULTS.successful)
-        assert np.isfinite(float(value))
-        leaves = [np.asarray(x) for x in jax.tree.leaves(grad)]
+        s = dyn_metric(errors)  # raises SimulationError if the solve failed
+        assert np.isfinite(float(s.value))
+        leaves = [np.asarray(x) for x in jax.tree.leaves((s.errors, s.design))]
         assert all(np.all(np.isfinite(x)) for x in leaves)
         assert max(np.abs(x).max() for x in leaves) > 0  # a real gradient, not all zeros
-    assert float(jnp.min(f_bb)) < 0.1 * float(params.nominal_ball_groove_load)  # unloading
+    # the unloading, on the quasi-static solution (compiled in this worker already)
+    f_bb = qs_runs("groove_inclination", 15.0).obs.ball_groove_force
+    assert float(jnp.min(f_bb)) < 0.1 * float(params.nominal_ball_groove_load)
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,127 @@
+"""Cost of exact sensitivities: value-and-gradient (one reverse pass through diffeqsolve)
+against a forward simulation and against central finite differences over all 30 errors, in
+the same run; and the reverse pass's memory for several checkpoint counts.
+
+    python experiments/bench_sensitivity.py [--repeats 3] [--checkpoints none,512,64]
+
+The paper's flatness error at 15 deg, ``sensitivity.GRADIENT_SETTINGS`` (Tsit5, 8448
+constant steps per revolution).  The forward run is the same simulation and metric without
+the gradient.  Finite differences: 60 forward runs (central, one pair per error), timed as
+one loop.  Memory: XLA's own accounting of the compiled program (``memory_analysis``:
+temporaries + arguments + outputs), which is the peak the reverse pass needs on top of the
+process.  Medians of ``--repeats`` runs after the compile run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+import rzeppa_jax as rz
+from rzeppa_jax import sensitivity as sz
+from rzeppa_jax.simulate import _simulate
+
+from bench_quasistatic import timed  # noqa: E402  (same folder; median of repeats)
+
+
+def _mib(compiled) -> float:
+    m = compiled.compiled.memory_analysis()  # equinox's Compiled wraps jax's
+    total = m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes
+    return total / 2**20
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--checkpoints", default="none,64")
+    args = ap.parse_args()
+    params, beta, errors = rz.JointParams(), 15 * rz.DEG, rz.paper_flatness()
+    base = sz.GRADIENT_SETTINGS
+    w = sz.Metric("rms").weights()
+    spr = base.samples_per_revolution
+    print(f"devices: {jax.devices()}", flush=True)
+
+    def forward(e, settings):
+        res = _simulate(params, e, beta, settings)
+        return sz.metric_vector(res.irregularity[-spr - 1:], spr, 1e-6) @ w
+
+    fwd = eqx.filter_jit(forward)
+    t0 = time.perf_counter()
+    fwd_c = fwd.lower(errors, base).compile()
+    fwd_compile = time.perf_counter() - t0
+    _, fwd_t = timed(lambda: fwd_c(errors, base), repeats=args.repeats)
+    print(f"forward: compile {fwd_compile:.1f} s, run {fwd_t:.2f} s, "
+          f"memory {_mib(fwd_c):.1f} MiB", flush=True)
+
+    # Accuracy of the constant-step solution: the metric against adaptive Tsit5 at rtol 1e-10
+    # (same start, same output grid), for the paper's three errors and errors 3-5x larger.
+    ref = dataclasses.replace(base, fixed_steps=None, rtol=1e-10, atol=1e-10, max_steps=200_000)
+    ref_c = fwd.lower(errors, ref).compile()
+    big = {
+        "flatness 1 mm": rz.Errors(cage_flatness=jnp.array([1, -1, 0.5, 0, -0.5, 0.8]) * rz.MM),
+        "radius 1 mm": rz.Errors(inner_groove_radius=jnp.array([1.0, 0, 0, 0, 0, 0]) * rz.MM),
+        "inclination 2 deg": rz.Errors(
+            inner_groove_inclination=jnp.array([2.0, 0, 0, 0, 0, 0]) * rz.DEG),
+    }
+    accuracy = []
+    for name, e in {**{k: f() for k, f in rz.PAPER_CASES.items()}, **big}.items():
+        a, b = float(fwd_c(e, base)), float(ref_c(e, ref))
+        accuracy.append((name, a, b))
+        print(f"accuracy {name}: RMS {a:.6e} (constant steps) vs {b:.6e} (rtol 1e-10): "
+              f"{abs(a - b) / b:.1e} relative", flush=True)
+
+    x0 = sz._flatten(errors)
+
+    def fd_all():
+        out = []
+        for i in range(30):
+            e = jnp.zeros(30).at[i].set(1e-9)
+            out.append((fwd_c(sz._unflatten(x0 + e), base) - fwd_c(sz._unflatten(x0 - e), base))
+                       / 2e-9)
+        return jnp.stack(out)
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(fd_all())
+    fd_t = time.perf_counter() - t0
+    print(f"finite differences (60 forward runs): {fd_t:.1f} s", flush=True)
+
+    rows = []
+    design = sz.Design(params.groove_inclination, params.pressure_angle, jnp.asarray(beta))
+    for ck in args.checkpoints.split(","):
+        k = None if ck == "none" else int(ck)
+        settings = dataclasses.replace(base, checkpoints=k)
+        t0 = time.perf_counter()
+        vg = sz._value_and_grad.lower(params, errors, design, settings, w, 1e-6).compile()
+        comp = time.perf_counter() - t0
+        _, t = timed(lambda: vg(params, errors, design, settings, w, 1e-6),
+                     repeats=args.repeats)
+        rows.append((ck, comp, t, _mib(vg)))
+        print(rows[-1], flush=True)
+
+    print(f"\nSensitivities, paper's flatness error, beta 15 deg, Tsit5 {base.fixed_steps} "
+          f"constant steps; medians of {args.repeats} runs\n")
+    print("| program | checkpoints | compile s | run s | x forward | x FD (60 runs) | memory MiB |")
+    print("|---|---|---|---|---|---|---|")
+    print(f"| forward (metric only) | - | {fwd_compile:.0f} | {fwd_t:.2f} | 1.00 | - | "
+          f"{_mib(fwd_c):.0f} |")
+    print(f"| central differences, 30 errors | - | - | {fd_t:.1f} | {fd_t / fwd_t:.1f} | 1.00 | "
+          f"{_mib(fwd_c):.0f} |")
+    for ck, comp, t, mem in rows:
+        print(f"| value and gradient (30 errors + 3 design) | {ck} | {comp:.0f} | {t:.2f} | "
+              f"{t / fwd_t:.2f} | {t / fd_t:.3f} ({fd_t / t:.0f}x faster) | {mem:.0f} |")
+
+
+    print(f"\nConstant {base.fixed_steps} steps vs adaptive Tsit5 rtol 1e-10, RMS irregularity\n")
+    print("| errors | RMS constant steps | RMS reference | relative difference |")
+    print("|---|---|---|---|")
+    for name, a, b in accuracy:
+        print(f"| {name} | {a * 100:.6g} % | {b * 100:.6g} % | {abs(a - b) / b:.1e} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,226 @@
+"""Exact sensitivities (issue 5): reverse mode through diffeqsolve against central finite
+differences and the Taylor remainder, the six-fold symmetry of the first-order excitation at
+the ideal joint, finiteness at large errors, and the CLI.
+
+Every value and gradient comes from one compiled program (``sensitivity._value_and_grad``,
+shared by all metrics through its weight vector), so this module compiles once."""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rzeppa_jax as rz
+from rzeppa_jax import sensitivity as sz
+
+# one worker runs every test that uses the compiled reverse-mode program (~3 min to compile)
+pytestmark = pytest.mark.xdist_group("sensitivity")
+
+BETA = 15 * rz.DEG
+CASES = ("flatness", "groove_radius", "groove_inclination")
+# Natural unit of each of the 30 entries (flatness and radii in mm, inclinations in deg):
+# directions and steps are drawn in these units so that every entry moves comparably.
+UNITS = np.concatenate([np.full(18, rz.MM), np.full(12, rz.DEG)])
+
+
+@pytest.fixture(scope="module")
+def base(params):
+    """The RMS irregularity and its gradient at the paper's three error states."""
+    m = sz.Metric("rms")
+    return {c: sz.value_and_grad(params, rz.PAPER_CASES[c](), BETA, m) for c in CASES}
+
+
+def _rms_at(params, x):
+    return float(sz.value_and_grad(params, sz._unflatten(jnp.asarray(x)), BETA,
+                                   sz.Metric("rms")).value)
+
+
+# Largest step of the Taylor test per state, in units of d (one mm or deg per entry, |d| ~ 5.5).
+# Measured (remainder ratios per halving): flatness 4.17, 4.04, 4.03 from 4e-6 (then round-off
+# at 2.5e-7); radius 4.01, 4.06, 3.61 from 4e-6 (round-off below); inclination 1.77, 3.37,
+# 3.92, 4.01 from 4e-6, i.e. quadratic only below 1e-6: under that error one ball almost fully
+# unloads (~2 N of 188 N, tests/test_robustness.py) and the metric's curvature changes over a
+# few nm of error.  The smallest remainders (~1e-13 .. 5e-13) stay 10x above the noise of f
+# (~1e-14: the start's equilibrium is solved to atol 1e-9, not to round-off).
+TAYLOR_START = {"flatness": 4e-6, "groove_radius": 4e-6, "groove_inclination": 1e-6}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_taylor_remainder_is_quadratic(params, base, case):
+    """|f(x + s d) - f(x) - s d . grad f| divides by 4 (within 20 %) at each of three halvings
+    of s, along a random direction d (one mm or deg per entry, normal), at the paper's three
+    error states: the gradient is the derivative of the very function evaluated, to second
+    order, in every direction at once."""
+    s0 = base[case]
+    x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
+    g = np.asarray(sz._flatten(s0.errors))
+    d = np.random.default_rng(1).standard_normal(30) * UNITS
+    rem = []
+    for eps in TAYLOR_START[case] * 0.5 ** np.arange(4):
+        rem.append(abs(_rms_at(params, x0 + eps * d) - float(s0.value) - eps * g @ d))
+    ratios = np.array(rem[:-1]) / np.array(rem[1:])
+    assert np.all(np.abs(ratios - 4.0) < 0.8), ratios
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_gradient_matches_central_differences_on_the_largest_entries(params, base, case):
+    """The largest gradient entry against central differences, 1e-3 relative (every
+    entry: the slow test below).  Step h = 1e-9 m or rad, from the measured truncation:
+    for the largest flatness entry h = 1e-7 / 1e-8 / 1e-9 gave 2.6e-2 / 1.3e-3 / 3.9e-6
+    relative error (quadratic: the metric's curvature changes on a ~50 nm scale, where one
+    ball nearly unloads); the noise of f (~1e-14, see TAYLOR_START) over 2h adds ~1e-5.
+    Measured at h = 1e-9: 3.9e-6 (flatness), 1.1e-5 (radius), 1.4e-5 (inclination)."""
+    s = base[case]
+    x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
+    g = np.asarray(sz._flatten(s.errors))
+    h = 1e-9
+    for i in np.argsort(-np.abs(g))[:1]:
+        e = np.zeros(30)
+        e[i] = h
+        fd = (_rms_at(params, x0 + e) - _rms_at(params, x0 - e)) / (2 * h)
+        assert abs(fd - g[i]) < 1e-3 * abs(g[i]), (i, fd, g[i])
+
+
+@pytest.fixture(scope="module")
+def batched_rms(params):
+    """RMS of many error vectors in one vmapped forward program (the same constant-step
+    simulation as the gradient's): constant steps run in lockstep, so a batch costs no more
+    than its members."""
+    import jax
+
+    from rzeppa_jax.simulate import _simulate
+
+    settings = sz.GRADIENT_SETTINGS
+    spr = settings.samples_per_revolution
+    w = sz.Metric("rms").weights()
+
+    def one(x):
+        res = _simulate(params, sz._unflatten(x), BETA, settings)
+        return sz.metric_vector(res.irregularity[-spr - 1:], spr, 1e-6) @ w
+
+    return jax.jit(jax.vmap(one))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", CASES)
+def test_every_gradient_entry_matches_central_differences(base, batched_rms, case):
+    """All 30 entries against central differences: within 1e-3 relative, or, for entries
+    near zero, 1e-4 of the largest entry.  Richardson extrapolation of central differences at
+    h = 1e-8 and 5e-9 (m or rad) cancels the h^2 truncation that a single h = 1e-8 leaves
+    (1.3e-3 measured on the largest entry); the floor is the noise of f (~1e-14, see
+    TAYLOR_START) over 2h, ~1e-6 absolute, i.e. ~1e-6 of the largest entries (2.5 .. 3.2).
+    The 120 perturbed runs go through one vmapped forward program."""
+    s = base[case]
+    x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
+    g = np.asarray(sz._flatten(s.errors))
+    steps = np.concatenate([np.eye(30) * h * sign for h in (1e-8, 5e-9) for sign in (1, -1)])
+    f = np.asarray(batched_rms(jnp.asarray(x0 + steps))).reshape(2, 2, 30)
+    central = (f[:, 0] - f[:, 1]) / (2 * np.array([1e-8, 5e-9]))[:, None]
+    fd = (4 * central[1] - central[0]) / 3
+    floor = 1e-4 * np.abs(g).max()
+    bad = np.abs(fd - g) >= np.maximum(1e-3 * np.abs(g), floor)
+    assert not bad.any(), [(sz.entry_names()[i], fd[i], g[i]) for i in np.flatnonzero(bad)]
+
+
+def test_design_gradient_matches_central_differences(params, base):
+    """d RMS / d (groove inclination gamma, pressure angle alpha, articulation beta) at the
+    paper's flatness state against central differences, 1e-3 relative.  h = 1e-6 rad:
+    measured relative differences at h = 1e-6 / 1e-7 / 1e-8: gamma 1.3e-5 / 3.7e-6 / 6.9e-4,
+    alpha 1.4e-5 / 3.7e-4 / 1.0e-2, beta 1.1e-7 / 4.1e-5 / 3.2e-4: the design variables move
+    every ball together, so the metric is smooth over far larger steps than in the errors,
+    and below 1e-6 the noise of f (~1e-14) over 2h takes over (the pressure-angle derivative
+    is the smallest, 4e-4 per rad)."""
+    import equinox as eqx
+
+    errors = rz.PAPER_CASES["flatness"]()
+    g = base["flatness"].design
+    h = 1e-6
+    m = sz.Metric("rms")
+
+    def f(p, beta):
+        return float(sz.value_and_grad(p, errors, beta, m).value)
+
+    def with_(name, v):
+        return eqx.tree_at(lambda p: getattr(p, name), params, jnp.asarray(v))
+
+    for name in ("groove_inclination", "pressure_angle"):
+        v = float(getattr(params, name))
+        fd = (f(with_(name, v + h), BETA) - f(with_(name, v - h), BETA)) / (2 * h)
+        assert abs(fd - float(getattr(g, name))) < 1e-3 * abs(fd), (name, fd, getattr(g, name))
+    fd = (f(params, BETA + h) - f(params, BETA - h)) / (2 * h)
+    assert abs(fd - float(g.beta)) < 1e-3 * abs(fd), ("beta", fd, g.beta)
+
+
+def test_first_order_excitation_is_the_same_for_every_groove(params):
+    """At the ideal joint, |d c_k / d e_j| (orders 1 and 2) is the same for each of the six
+    grooves / windows j, for every error type: the joint is six-fold symmetric, and so is the
+    constant step grid (8448 = 6 x 1408 steps per revolution).  In steady state groove j's
+    response is groove 1's shifted by 60 deg, which leaves |c_k| unchanged; the measured
+    revolution starts at theta = 0 with no settle revolution, so the small start-up transient
+    differs from groove to groove: measured spread (max - min) / max 7e-6 .. 4.3e-4 over the
+    ten (order, error type) pairs.  Asserted: 2e-3, 5x above that and far below the O(1)
+    differences a broken symmetry (a wrong groove phase or sign) would give."""
+    c, jac = sz.component_jacobian(params, None, BETA)
+    # the ideal joint has no order 1 or 2 (only multiples of 6); measured |c| ~ 6e-12, the
+    # constant-step solution's numerical floor, against the order-6 ripple's ~1e-7
+    assert np.all(np.abs(c) < 1e-10), c
+    a = np.abs(jac).reshape(2, 5, 6)  # order, error type, groove
+    assert np.all(np.isfinite(a))
+    big = a.max(axis=2)
+    assert np.all(big > 0)  # every error type excites both orders at first order
+    spread = (a.max(axis=2) - a.min(axis=2)) / big
+    assert np.all(spread < 2e-3), spread
+
+
+@pytest.mark.parametrize("name, errors", [  # the ideal joint: tests/test_robustness.py
+    ("flatness 1 mm", rz.Errors(cage_flatness=np.array([1.0, -1.0, 0.5, 0.0, -0.5, 0.8]) * rz.MM)),
+    ("radius 1 mm", rz.Errors(inner_groove_radius=np.array([1.0, 0, 0, 0, 0, 0]) * rz.MM)),
+    ("inclination 2 deg", rz.Errors(inner_groove_inclination=np.array([2.0, 0, 0, 0, 0, 0])
+                                    * rz.DEG)),
+])
+def test_gradient_is_finite_at_ideal_and_large_errors(params, name, errors):
+    """Value and gradient finite and NaN-free, with the design derivatives, at errors 3-5x
+    the paper's (1 mm of radius is a ~300 kN interference preload of the zero-clearance
+    springs, RMS 0.47 %)."""
+    s = sz.value_and_grad(params, errors, BETA, sz.Metric("rms"))
+    leaves = [np.asarray(x) for x in (s.value, *jnp.ravel(sz._flatten(s.errors)),
+                                      s.design.groove_inclination, s.design.pressure_angle,
+                                      s.design.beta)]
+    assert all(np.all(np.isfinite(x)) for x in leaves)
+    assert np.abs(np.asarray(sz._flatten(s.errors))).max() > 0
+
+
+def test_metric_selection_and_bad_input(params):
+    """Wrong metric names, orders and widths are refused with what is allowed."""
+    with pytest.raises(ValueError, match="allowed: rms, mean_square, order"):
+        sz.Metric("peak")
+    with pytest.raises(ValueError, match=r"order = 13; allowed 1 \.\. 12"):
+        sz.Metric("order", order=13)
+    with pytest.raises(ValueError, match="width"):
+        sz.Metric("smooth_peak_to_peak", width=0.0)
+    with pytest.raises(ValueError, match="articulation"):
+        sz.value_and_grad(params, None, 80 * rz.DEG)
+
+
+def test_sensitivity_cli_writes_tables_consistent_with_the_library(tmp_path, params, base):
+    """`rzeppa sensitivity`: every promised file, the perturbed-state gradient equal to the
+    library call's (same program, 1e-12), the ideal-joint table in % per mm / per deg, and
+    no silent overwrite."""
+    from rzeppa_jax import cli
+
+    out = tmp_path / "sens"
+    argv = ["sensitivity", "--beta", "15", "--case", "flatness", "--out", str(out), "--quiet"]
+    assert cli.main(argv) == 0
+    tab = json.loads((out / "sensitivity.json").read_text())
+    g = tab["perturbed"]["gradient"]["cage_flatness"]
+    assert g["unit"] == "% per mm"
+    np.testing.assert_allclose(
+        g["gradient"], np.asarray(base["flatness"].errors.cage_flatness) * rz.MM * 100,
+        rtol=1e-12)
+    exc = tab["ideal"]["excitation"]["inner_groove_inclination"]
+    assert exc["unit"] == "% per deg" and min(exc["order_1"]) > 0
+    for name in ("sensitivity.md", "sensitivity.png", "run.json"):
+        assert (out / name).stat().st_size > 500, name
+    assert "| inner_groove_radius | % per mm |" in (out / "sensitivity.md").read_text()
+    assert cli.main(argv) == 2  # never silently overwrite a run
