@@ -399,7 +399,7 @@ def cmd_sensitivity(args) -> int:
     t0 = time.perf_counter()
     if not args.quiet:
         print(f"rzeppa: sensitivities at beta = {study.beta / DEG:g} deg (ideal joint and "
-              f"{label}; first call compiles, ~2-3 min) ...", file=sys.stderr)
+              f"{label}; first call compiles, ~3 min) ...", file=sys.stderr)
     try:
         c, jac = sz.component_jacobian(study.params, None, study.beta)
         grad = sz.value_and_grad(study.params, errors, study.beta, metric)
