@@ -102,24 +102,35 @@ def batched_rms(params):
     return jax.jit(jax.vmap(one))
 
 
+FD_STEP = {"flatness": 2e-9, "groove_radius": 1e-8, "groove_inclination": 2e-9}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("case", CASES)
 def test_every_gradient_entry_matches_central_differences(base, batched_rms, case):
     """All 30 entries against central differences: within 1e-3 relative, or, for entries
     near zero, 1e-4 of the largest entry.  Richardson extrapolation of central differences at
-    h = 1e-8 and 5e-9 (m or rad) cancels the h^2 truncation that a single h = 1e-8 leaves
-    (1.3e-3 measured on the largest entry); the floor is the noise of f (~1e-14, see
-    TAYLOR_START) over 2h, ~1e-6 absolute, i.e. ~1e-6 of the largest entries (2.5 .. 3.2).
-    The 120 perturbed runs go through one vmapped forward program."""
+    h and h/2 (m or rad), h per state (FD_STEP): under the flatness and inclination errors the
+    metric's curvature changes on a ~50 nm scale of error (one ball nearly unloads), so h must
+    be far below it (measured with h = 1e-8 the h^4 term, (1e-8 / 50 nm)^4 ~ 2e-3, left
+    2.5e-3 on one flatness entry); under the radius error every ball stays loaded and the
+    metric is 10x smaller, so there the noise of f (~1e-14, see TAYLOR_START) over 2h is what
+    limits (measured with h = 2e-9: 1.3e-3 on an inclination entry of 0.01).  The 120
+    perturbed runs go through one vmapped forward program."""
     s = base[case]
     x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
     g = np.asarray(sz._flatten(s.errors))
-    steps = np.concatenate([np.eye(30) * h * sign for h in (1e-8, 5e-9) for sign in (1, -1)])
+    h = FD_STEP[case]
+    steps = np.concatenate([np.eye(30) * hh * sign for hh in (h, h / 2) for sign in (1, -1)])
     f = np.asarray(batched_rms(jnp.asarray(x0 + steps))).reshape(2, 2, 30)
-    central = (f[:, 0] - f[:, 1]) / (2 * np.array([1e-8, 5e-9]))[:, None]
+    central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
     fd = (4 * central[1] - central[0]) / 3
     floor = 1e-4 * np.abs(g).max()
-    bad = np.abs(fd - g) >= np.maximum(1e-3 * np.abs(g), floor)
+    dev = np.abs(fd - g)
+    print(f"\n{case}: max relative deviation {np.max(dev / np.abs(g)):.2e} "
+          f"(entry {sz.entry_names()[int(np.argmax(dev / np.abs(g)))]}), max absolute "
+          f"{np.max(dev * UNITS):.2e} per mm or deg, largest entry {np.abs(g).max():.3g}")
+    bad = dev >= np.maximum(1e-3 * np.abs(g), floor)
     assert not bad.any(), [(sz.entry_names()[i], fd[i], g[i]) for i in np.flatnonzero(bad)]
 
 
