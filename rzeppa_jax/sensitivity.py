@@ -25,7 +25,7 @@ import optimistix as optx
 
 from . import metrics
 from .errors import FIELDS, N_BALLS, Errors
-from .params import DEG, MM, JointParams
+from .params import DEG, JointParams
 from .simulate import SimulationError, SolverSettings, check_beta
 from .simulate import _simulate as _simulate_program
 
@@ -246,8 +246,11 @@ def entry_names() -> list[str]:
 
 
 def per_unit(field: str) -> tuple[float, str]:
-    """SI per engineering unit of an error field, and the unit."""
-    return (MM, "mm") if ("radius" in field or "flatness" in field) else (DEG, "deg")
+    """SI per engineering unit of an error field, and the unit (the Monte Carlo spec's table)."""
+    from .montecarlo import FIELD_KEY, SPEC_KEYS
+
+    _, si_per_unit, unit = SPEC_KEYS[FIELD_KEY[field]]
+    return si_per_unit, unit
 
 
 __all__ = [
