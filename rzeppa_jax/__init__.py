@@ -6,6 +6,10 @@ integrated with diffrax in float64.  See README.md and shared MODEL.md for the p
 
 from . import _x64  # noqa: F401  (float64 before anything else)
 from ._x64 import require_x64 as require_x64
+from .allocate import AllocationProblem as AllocationProblem
+from .allocate import CostModel as CostModel
+from .allocate import InfeasibleTarget as InfeasibleTarget
+from .allocate import OptimiserSettings as OptimiserSettings
 from .dynamics import Observables as Observables
 from .errors import PAPER_CASES as PAPER_CASES
 from .errors import Errors as Errors

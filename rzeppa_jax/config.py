@@ -92,11 +92,29 @@ TOLERANCE_KEYS = {
     "inner_groove_inclination_deg": (0.5, 5.0),
     "outer_groove_inclination_deg": (0.0, 5.0),
 }
+# [allocation] (rzeppa allocate): key -> (type, default, what is allowed)
+ALLOCATION_KEYS = {
+    "target_pct": (float, 0.1, "target irregularity [%] at the percentile, > 0"),
+    "percentile": (float, 99.0, "percentile of the joints that must meet it, (0, 100)"),
+    "betas_deg": (list, [5.0, 10.0, 15.0], "articulation angles [deg] that must all meet it"),
+    "metric": (str, "peak_to_peak", "peak_to_peak | rms | order_1 | order_2"),
+    "fields": (list, list(TOLERANCE_KEYS), "the tolerances allocated (others: made exactly)"),
+    "per_groove": (bool, False, "one tolerance per window / groove instead of one per type"),
+    "cost": (str, "reciprocal", "cost model: reciprocal (a + b/t) | exponential (a + b exp(-m t))"),
+    "samples": (int, 64, "Monte Carlo samples per angle in the optimisation (common numbers)"),
+    "seed": (int, 0, "PRNG seed of the optimisation samples"),
+    "confidence": (float, None, "bound the percentile from above with this confidence (0, 1)"),
+    "verify_samples": (int, 512, "fresh samples per angle for the verification"),
+    "optimiser": (str, "adam", "adam | lbfgs (optax)"),
+    "max_iter": (int, 60, "iteration limit"),
+}
+ALLOCATION_TABLES = ("lower", "upper", "cost_coefficients")
 SECTIONS = {
     "joint": set(JOINT_KEYS) | {"cage_support"},
     "errors": set(ERROR_KEYS) | {"case"},
     "solver": set(SOLVER_KEYS),
     "tolerances": set(TOLERANCE_KEYS) | {"distribution"},
+    "allocation": set(ALLOCATION_KEYS) | set(ALLOCATION_TABLES),
 }
 
 
@@ -111,6 +129,7 @@ class Study:
     case: str
     resolved: dict
     tolerances: "ToleranceSpec | None" = None
+    allocation: dict | None = None  # resolved [allocation], engineering units
 
 
 def _suggest(key, allowed):
@@ -252,15 +271,81 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
                 qkw[key] = v
         resolved_solver[key] = v
     try:
-        settings = SolverSettings(**skw) if method == "dynamic" else QuasiStaticSettings(**qkw)
+        # the dynamic keys are validated whichever path runs: a bad value is an error even
+        # where a command (montecarlo, allocate) runs the quasi-static path and ignores it
+        dyn_settings = SolverSettings(**{k: v for k, v in skw.items()
+                                         if k != "samples_per_revolution"})
+        if method == "dynamic":
+            dyn_settings = SolverSettings(**skw)
+        settings = dyn_settings if method == "dynamic" else QuasiStaticSettings(**qkw)
     except ValueError as e:
         raise ConfigError(f"[solver] {e}") from None
 
     tolerances, resolved_tol = _tolerances(merged.get("tolerances", {}))
+    allocation = _allocation(merged.get("allocation", {}))
     resolved = {"joint": resolved_joint, "errors": resolved_err, "solver": resolved_solver,
-                "tolerances": resolved_tol}
+                "tolerances": resolved_tol, "allocation": allocation}
     return Study(params, errors, beta_deg * DEG, settings, case if errs else "ideal", resolved,
-                 tolerances)
+                 tolerances, allocation)
+
+
+def _allocation(body: dict) -> dict:
+    """Validate [allocation] (types and allowed names; ranges are checked by
+    ``AllocationProblem``, whose messages name the value) -> the resolved dict."""
+    out = {}
+    for key, (typ, default, what) in ALLOCATION_KEYS.items():
+        v = body.get(key, default)
+        if v is None:
+            out[key] = None
+            continue
+        if typ is float:
+            v = _number("allocation", key, v)
+        elif typ is int:
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"[allocation] {key} = {v!r}: expected an integer ({what})")
+        elif typ is bool:
+            if not isinstance(v, bool):
+                raise ConfigError(f"[allocation] {key} = {v!r}: expected true or false")
+        elif typ is str:
+            if not isinstance(v, str):
+                raise ConfigError(f"[allocation] {key} = {v!r}: expected a string ({what})")
+        elif typ is list:
+            v = list(v) if isinstance(v, (list, tuple)) else [v]
+            if key == "betas_deg":
+                v = [_number("allocation", key, x) for x in v]
+            else:
+                for x in v:
+                    if x not in TOLERANCE_KEYS:
+                        raise ConfigError(f"[allocation] fields: unknown tolerance {x!r}"
+                                          f"{_suggest(str(x), TOLERANCE_KEYS)}")
+        out[key] = v
+    for table in ("lower", "upper"):
+        t = body.get(table, {})
+        if not isinstance(t, dict):
+            raise ConfigError(f"[allocation.{table}] must be a table of tolerance keys")
+        for k, v in t.items():
+            if k not in TOLERANCE_KEYS:
+                raise ConfigError(f"unknown key [allocation.{table}] {k}"
+                                  f"{_suggest(k, TOLERANCE_KEYS)}")
+            _number(f"allocation.{table}", k, v)
+        out[table] = {k: float(v) for k, v in t.items()}
+    cc = body.get("cost_coefficients", {})
+    if not isinstance(cc, dict):
+        raise ConfigError("[allocation.cost_coefficients] must hold one table per tolerance")
+    out["cost_coefficients"] = {}
+    for k, coef in cc.items():
+        if k not in TOLERANCE_KEYS:
+            raise ConfigError(f"unknown key [allocation.cost_coefficients] {k}"
+                              f"{_suggest(k, TOLERANCE_KEYS)}")
+        if not isinstance(coef, dict):
+            raise ConfigError(f"[allocation.cost_coefficients.{k}] must be a table of a, b, m")
+        for c in coef:
+            if c not in ("a", "b", "m"):
+                raise ConfigError(f"unknown key [allocation.cost_coefficients.{k}] {c}; "
+                                  "allowed: a, b, m")
+        out["cost_coefficients"][k] = {c: _number(f"allocation.cost_coefficients.{k}", c, x)
+                                       for c, x in coef.items()}
+    return out
 
 
 def _tolerances(body: dict):
@@ -342,6 +427,33 @@ def template() -> str:
     for key, (default, limit) in TOLERANCE_KEYS.items():
         unit = key.rsplit("_", 1)[1]
         lines.append(f"{key} = {default!r:<10} # [{unit}] half-width, 0 .. {limit:g}")
+    lines += [
+        "",
+        "[allocation]",
+        "# rzeppa allocate: the cheapest tolerances meeting the target (flags override these)",
+    ]
+    for key, (_, default, what) in ALLOCATION_KEYS.items():
+        if default is None:
+            text = f"# {key} = 0.9"
+        elif isinstance(default, bool):
+            text = f"{key} = {str(default).lower()}"
+        elif isinstance(default, str):
+            text = f'{key} = "{default}"'
+        elif isinstance(default, list) and default and isinstance(default[0], str):
+            text = f"{key} = [" + ", ".join(f'"{x}"' for x in default) + "]"
+        else:
+            text = f"{key} = {default!r}"
+        lines.append(f"{text:<32} # {what}" if len(text) < 32 else f"{text}\n{'':<32} # {what}")
+    lines += [
+        "# [allocation.lower]   per tolerance: process limit (default 0.005 mm, 0.01 deg)",
+        "# cage_flatness_mm = 0.005",
+        "# [allocation.upper]   per tolerance: default ISO 2768-1 class v",
+        "# inner_groove_radius_mm = 1.5",
+        "# [allocation.cost_coefficients.cage_flatness_mm]   per feature, t in mm / deg;",
+        "# a = 0.5                                          illustrative defaults: a = 0.5,",
+        "# b = 0.1                                          b = 0.5 x the ISO m limit",
+        "# m = 5.0                                          (exponential only)",
+    ]
     lines += ["", "[solver]"]
     for key in SOLVER_KEYS:
         v = values.get(key, getattr(d, key, None))

@@ -321,3 +321,46 @@ def sensitivity_figure(tab: dict, title: str, path):
     ax2.grid(alpha=0.3, axis="x")
     fig.suptitle(title, fontsize=11)
     _save(fig, path)
+
+
+def convergence_figure(history: list, betas_deg, target_pct: float, path):
+    """Cost and constraint (the percentile relative to the target, per angle) per iteration."""
+    it = [h["iteration"] for h in history]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True, constrained_layout=True)
+    a1.plot(it, [h["cost"] for h in history], "o-", ms=3, color="C0")
+    a1.set_ylabel("manufacturing cost")
+    a1.grid(alpha=0.3)
+    colors = _beta_colors(betas_deg)
+    for j, b in enumerate(betas_deg):
+        a2.plot(it, [target_pct * (1 + h["constraints"][j]) for h in history], "o-", ms=3,
+                color=colors[b], label=f"β = {b:g}°")
+    a2.axhline(target_pct, color="r", ls="--", lw=1.5, label=f"target {target_pct:g} %")
+    a2.set_ylabel("irregularity at the percentile [%]")
+    a2.set_xlabel("iteration")
+    a2.set_yscale("log")
+    a2.grid(alpha=0.3, which="both")
+    a2.legend(fontsize=8)
+    a1.set_title("Tolerance allocation: convergence (optimisation sample)", fontsize=10)
+    _save(fig, path)
+
+
+def before_after_figure(before_pct, after_pct, percentile: float, target_pct: float,
+                        beta_deg: float, label: str, path):
+    """The irregularity over fresh samples at the baseline (ISO m) and allocated tolerances."""
+    b, a = np.asarray(before_pct), np.asarray(after_pct)
+    fig, ax = plt.subplots(figsize=(8, 4.2), constrained_layout=True)
+    hi = max(np.max(b), np.max(a), target_pct) * 1.05
+    bins = np.linspace(0.0, hi, 50)
+    for v, c, name in ((b, "C7", "baseline: ISO 2768 m"), (a, "C0", "allocated")):
+        p = np.percentile(v, percentile)
+        ax.hist(v, bins=bins, color=c, alpha=0.6, edgecolor="white",
+                label=f"{name}: P{percentile:g} = {p:.3g} %")
+        ax.axvline(p, color=c, lw=1.5)
+    ax.axvline(target_pct, color="r", ls="--", lw=2, label=f"target {target_pct:g} %")
+    ax.set_xlabel(f"{label} [%]")
+    ax.set_ylabel("samples")
+    ax.set_title(f"Before and after allocation: {a.size} fresh joints, β = {beta_deg:g}°",
+                 fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _save(fig, path)

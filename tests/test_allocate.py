@@ -1,0 +1,229 @@
+"""Tolerance allocation (issue 7): the optax loop against a closed-form optimum, the real
+model's allocation verified on a fresh sample, monotone cost in the target, infeasibility.
+
+The real-model tests share one worker (xdist group) so the three compiled quasi-static
+programs (forward, per-sample value and gradient, the verification's Monte Carlo chunk) are
+built once.
+"""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rzeppa_jax.allocate as al
+from rzeppa_jax.cli import main
+
+# ----------------------------------------------------------------------------- surrogate
+
+
+def _surrogate(s, b, a, T, upper=None):
+    """Linear sensitivities s, RSS constraint sqrt(sum (s t)^2) <= T, reciprocal costs
+    a + b / t.  Lagrange: b_k / t_k^2 = nu s_k^2 t_k / T, so t_k = c (b_k / s_k^2)^(1/3)
+    with c from the constraint; a tolerance held at its upper bound u_k leaves
+    T^2 - (s_k u_k)^2 to the others."""
+    lo = np.full(s.size, 1e-4)
+    hi = np.full(s.size, 10.0) if upper is None else np.asarray(upper, float)
+    w = (b / s**2) ** (1 / 3)
+    fixed = np.zeros(s.size, bool)
+    for _ in range(s.size):  # active-set iteration on the upper bounds
+        rest = T**2 - np.sum((s[fixed] * hi[fixed]) ** 2)
+        c = math.sqrt(rest) / np.sqrt(np.sum((s[~fixed] * w[~fixed]) ** 2))
+        t = np.where(fixed, hi, c * w)
+        if np.all(t <= hi * (1 + 1e-12)):
+            break
+        fixed |= t > hi
+    cg = jax.jit(jax.value_and_grad(lambda u: jnp.sum(a + b / jnp.exp(u))))
+    gg = jax.jit(jax.value_and_grad(lambda u: jnp.sqrt(jnp.sum((s * jnp.exp(u)) ** 2)) / T - 1))
+
+    def cost(u):
+        v, g = cg(jnp.asarray(u))
+        return float(v), np.asarray(g)
+
+    def cons(u):
+        v, g = gg(jnp.asarray(u))
+        return np.array([float(v)]), np.asarray(g)[None]
+
+    u0 = np.log(np.full(s.size, 0.3) * T / np.sqrt(np.sum((s * 0.3) ** 2)))
+    return cost, cons, u0, np.log(lo), np.log(hi), t
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "adam"])
+@pytest.mark.parametrize("case", [0, 1, 2])
+def test_surrogate_reaches_closed_form_optimum(method, case):
+    rng = np.random.default_rng(case)
+    s = rng.uniform(0.1, 3.0, 5)
+    b = rng.uniform(0.2, 3.0, 5)
+    a, T = 0.5, 1.0
+    upper = None
+    if case == 2:  # the least sensitive tolerance capped below its free optimum
+        free = _surrogate(s, b, a, T)[-1]
+        k = int(np.argmin(s))
+        upper = np.full(5, 10.0)
+        upper[k] = 0.5 * free[k]
+    cost, cons, u0, lo, hi, t_star = _surrogate(s, b, a, T, upper)
+    # tight stopping: the defaults stop where the real model's percentile wanders (~2e-4 in
+    # cost), and the cost is flat to second order along the constraint, so pinning t to 1 %
+    # needs cost steady to 1e-4 and log t to 2e-3
+    tight = dict(rtol=1e-4, xtol=2e-3)
+    st = al.OptimiserSettings.lbfgs(max_iter=200, **tight) if method == "lbfgs" else \
+        al.OptimiserSettings.adam(max_iter=300, **tight)
+    res = al.minimise(cost, cons, u0, lo, hi, st)
+    t = np.exp(res.u)
+    c_star = np.sum(a + b / t_star)
+    assert res.converged, res.reason
+    # the issue's criterion: within 1 % in t and in cost (measured <= 0.14 %)
+    assert np.max(np.abs(t / t_star - 1)) < 1e-2
+    assert abs(np.sum(a + b / t) / c_star - 1) < 1e-2
+    # the returned point meets the constraint (the last step scales onto it)
+    assert cons(res.u)[0][0] <= 0.0
+
+
+def test_surrogate_with_two_constraints_takes_the_worst():
+    """Two RSS constraints (two 'angles'); the tighter one governs and the optimum is that
+    one's closed form, the other inactive with a zero multiplier."""
+    rng = np.random.default_rng(7)
+    s = rng.uniform(0.5, 2.0, 4)
+    b = rng.uniform(0.5, 2.0, 4)
+    T = 1.0
+    cost, cons1, u0, lo, hi, t_star = _surrogate(1.5 * s, b, 0.5, T)  # governing: 1.5 s
+
+    gg = jax.jit(jax.jacrev(lambda u: jnp.stack([
+        jnp.sqrt(jnp.sum((1.5 * s * jnp.exp(u)) ** 2)) / T - 1,
+        jnp.sqrt(jnp.sum((s * jnp.exp(u)) ** 2)) / T - 1])))
+    fg = jax.jit(lambda u: jnp.stack([jnp.sqrt(jnp.sum((1.5 * s * jnp.exp(u)) ** 2)) / T - 1,
+                                      jnp.sqrt(jnp.sum((s * jnp.exp(u)) ** 2)) / T - 1]))
+
+    def cons(u):
+        return np.asarray(fg(jnp.asarray(u))), np.asarray(gg(jnp.asarray(u)))
+
+    res = al.minimise(cost, cons, u0, lo, hi,
+                      al.OptimiserSettings.adam(max_iter=300, rtol=1e-4, xtol=2e-3))
+    assert np.max(np.abs(np.exp(res.u) / t_star - 1)) < 1e-2  # the issue's 1 %
+    assert res.multipliers[1] == 0.0  # inactive: sqrt(sum (s t)^2) = T / 1.5
+
+
+# ----------------------------------------------------------------------------- pieces
+
+
+def test_upper_confidence_rank_covers():
+    """The distribution-free bound: X_(k) >= the true percentile with probability >= c.
+    Checked by simulation on uniform samples (true P90 = 0.9): 20000 draws give a binomial
+    standard error of 0.003 on the coverage, so 0.01 below c would be a real miss."""
+    n, p, c = 40, 90.0, 0.8
+    ranks, w = al.quantile_weights(n, p, c)
+    assert w.tolist() == [1.0]
+    rng = np.random.default_rng(0)
+    x = np.sort(rng.uniform(size=(20000, n)), axis=1)
+    coverage = np.mean(x[:, ranks[0]] >= 0.9)
+    assert coverage >= c - 0.01
+    # and the next lower rank does not cover: k is the smallest
+    assert np.mean(x[:, ranks[0] - 1] >= 0.9) < c
+    # the plain estimate (Harrell-Davis): weights sum to 1; on uniform samples its mean is
+    # sum w_i i / (n + 1) = p exactly for the Beta(p (n+1), (1-p)(n+1)) kernel's mean, up
+    # to the discretisation of the kernel into n cells (~1 / (2n) = 0.0125 here)
+    r2, w2 = al.quantile_weights(n, p, None)
+    assert abs(np.sum(w2) - 1) < 1e-12
+    assert abs(np.mean(x[:, r2] @ w2) - 0.9) < 0.0125
+    with pytest.raises(ValueError, match="use at least 299 samples"):
+        al.quantile_weights(100, 99.0, 0.95)
+
+
+def test_iso_classes_and_costs():
+    assert al.iso_class("inner_groove_radius", 0.3) == "m"
+    assert al.iso_class("inner_groove_radius", 0.25) == "f"
+    assert al.iso_class("inner_groove_radius", 0.1) == "< f"
+    assert al.iso_class("cage_flatness", 1.2) == "v"
+    assert al.iso_class("inner_groove_inclination", 0.6) == "m"  # f = m = 30' for angles
+    c = al.CostModel("reciprocal", 0.5, 0.1)
+    assert abs(float(c(0.2)) - 1.0) < 1e-15
+    e = al.CostModel("exponential", 0.5, 2.0, 5.0)
+    assert abs(float(e(0.2)) - (0.5 + 2 * math.exp(-1))) < 1e-15
+    with pytest.raises(ValueError, match="m > 0"):
+        al.CostModel("exponential", 0.5, 1.0)
+    with pytest.raises(ValueError, match="allowed: reciprocal, exponential"):
+        al.CostModel("linear", 0.5, 1.0)
+    with pytest.raises(ValueError, match="b = 0"):
+        al.CostModel("reciprocal", 0.5, 0.0)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"target_pct": 0.0}, "target"),
+    ({"percentile": 100.0}, "percentile"),
+    ({"betas_deg": (25.0,)}, "beta"),
+    ({"fields": ("cage_flatness", "groove_depth")}, "field"),
+    ({"lower": {"cage_flatness": 0.5}, "upper": {"cage_flatness": 0.1}}, "0 < lower < upper"),
+    ({"n_samples": 16, "percentile": 99.0, "confidence": 0.9}, "use at least 230 samples"),
+    ({"seed": 3, "verify_seed": 3}, "independent"),
+])
+def test_problem_rejects_bad_input(kw, match):
+    with pytest.raises(ValueError, match=match):
+        al.AllocationProblem(**kw)
+
+
+# ----------------------------------------------------------------------------- real model
+# 15 deg, P80, 16 samples bounded from above with 90 % confidence (the largest of 16:
+# 1 - 0.8^16 = 0.97), verified on 64 fresh samples: the smallest problem whose answer means
+# something.  (The bound holds for a fixed t; an optimised t is chosen partly for its luck on
+# those 16 samples, so the confidence must be generous: with P90 and the largest of 16,
+# 81 %, the fresh P90 missed by 2-4 % after both Adam and L-BFGS.)  Few iterations: the
+# claims tested do not need the optimum.
+REAL = dict(percentile=80.0, betas_deg=(15.0,), n_samples=16, confidence=0.9,
+            verify_samples=64)
+REAL_OPT = al.OptimiserSettings(max_iter=6)
+
+
+@pytest.fixture(scope="module")
+def real_allocations():
+    out = {}
+    for target in (0.1, 0.06):
+        out[target] = al.allocate(al.AllocationProblem(target_pct=target, **REAL),
+                                  optimiser=REAL_OPT)
+    return out
+
+
+@pytest.mark.xdist_group("allocation")
+def test_real_allocation_meets_target_on_fresh_sample(real_allocations):
+    for target, res in real_allocations.items():
+        rep = res.report
+        # the optimisation sample's bound meets the target (the last step lands on it)
+        assert rep["constraint_pct"]["15"] <= target * (1 + 1e-12)
+        v = rep["verification"][0]
+        assert v["n"] == 64 and v["n_failed"] == 0
+        assert v["holds"], v  # fresh P80 <= target
+        assert v["percentile_pct"] <= target
+        # every tolerance within its bounds
+        for r in rep["tolerances"]:
+            assert r["lower"] * (1 - 1e-9) <= r["tolerance"] <= r["upper"] * (1 + 1e-9)
+        assert rep["constraint_pct"]["15"] > 0.9 * target  # the constraint binds
+
+
+@pytest.mark.xdist_group("allocation")
+def test_tighter_target_never_costs_less(real_allocations):
+    loose, tight = real_allocations[0.1].report, real_allocations[0.06].report
+    assert tight["cost"] > loose["cost"]
+    # and the cheapest joint meeting 0.06 % is at least as tight everywhere that matters:
+    # the cost is a sum of decreasing functions, so some tolerance must have tightened
+    assert any(t["tolerance"] < l_["tolerance"]
+               for t, l_ in zip(tight["tolerances"], loose["tolerances"]))
+
+
+@pytest.mark.xdist_group("allocation")
+def test_infeasible_target_says_tightest_achievable():
+    """1e-3 % at P80 is below what 5 um / 0.01 deg allow (~3-5e-3 %): a clear error with the
+    tightest achievable value, not a silent non-answer."""
+    with pytest.raises(al.InfeasibleTarget, match="tightest achievable P80 is") as e:
+        al.allocate(al.AllocationProblem(target_pct=1e-3, **REAL), optimiser=REAL_OPT)
+    assert 1e-3 < e.value.tightest < 1e-2
+
+
+def test_cli_allocate_rejects_bad_input(tmp_path):
+    """Bad input: one line, exit 2, before any model evaluation (the CLI's full run and its
+    files are checked from the example study, tests/test_examples.py)."""
+    assert main(["allocate", "--beta", "5,x", "--out", str(tmp_path / "b")]) == 2
+    assert main(["allocate", "--target", "-1", "--out", str(tmp_path / "c")]) == 2
+    assert main(["allocate", "--samples", "8", "--confidence", "0.95", "--percentile", "99",
+                 "--out", str(tmp_path / "d")]) == 2
