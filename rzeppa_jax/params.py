@@ -109,8 +109,9 @@ class JointParams(eqx.Module):
         if rb is not None and rg is not None and not rb < 0.5 * rg:
             # Six balls on a circle of radius R are R apart (chord of 60 deg): they must not overlap.
             raise ValueError(
-                f"JointParams.ball_radius = {rb * 1e3:.6g} mm does not fit: six balls on the "
-                f"groove radius {rg * 1e3:.6g} mm need ball_radius < {0.5 * rg * 1e3:.6g} mm"
+                f"JointParams.ball_radius = {rb * 1e3:.6g} mm does not fit groove_radius = "
+                f"{rg * 1e3:.6g} mm: six balls on that circle overlap; allowed: ball_radius "
+                f"< groove_radius / 2 = {0.5 * rg * 1e3:.6g} mm"
             )
         if not isinstance(self.cage_support, CageSupport):
             raise ValueError(

@@ -111,11 +111,12 @@ class SolverSettings(eqx.Module):
             v = getattr(self, name)
             if not isinstance(v, jax.core.Tracer) and not (0.0 < float(v) <= 10.0):
                 raise ValueError(f"SolverSettings.{name} = {v} must lie in (0, 10]")
-        if self.settle_revolutions < 0 or self.measure_revolutions < 1:
-            raise ValueError(
-                "SolverSettings needs settle_revolutions >= 0 and measure_revolutions >= 1, got "
-                f"{self.settle_revolutions} and {self.measure_revolutions}"
-            )
+        if self.settle_revolutions < 0:
+            raise ValueError(f"SolverSettings.settle_revolutions = {self.settle_revolutions}; "
+                             "allowed: an integer >= 0")
+        if self.measure_revolutions < 1:
+            raise ValueError(f"SolverSettings.measure_revolutions = {self.measure_revolutions};"
+                             " allowed: an integer >= 1")
         if self.samples_per_revolution < 32:
             raise ValueError(
                 f"SolverSettings.samples_per_revolution = {self.samples_per_revolution}; at "
