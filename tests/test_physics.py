@@ -70,6 +70,7 @@ def test_power_balance(runs, case):
     assert abs(net - diss) < tol  # steady: the energy change over the revolution is ~0
 
 
+@pytest.mark.slow  # 153 s (a tight-tolerance dynamic run); moved out of the 20-min default suite
 def test_convergence_flatness_15deg(runs, params):
     """Tightening rtol/atol tenfold moves the largest order amplitude by < 0.5 %."""
     base = runs("flatness", 15.0)

@@ -91,6 +91,8 @@ def test_error_arrays_of_wrong_length_rejected():
         rz.Errors(inner_groove_radius=[0, 0, np.nan, 0, 0, 0])
 
 
+@pytest.mark.slow  # 104 s (compiles a second dynamic program: max_steps is static); the
+# quasi-static failure report stays in the default suite (test_quasistatic)
 def test_solver_failure_is_reported_with_advice(params):
     """A solver that runs out of steps raises SimulationError naming the case and what to try
     (same static program as the default apart from max_steps)."""
