@@ -57,7 +57,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import metrics
-from .errors import FIELDS, N_BALLS, Errors
+from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from .montecarlo import FIELD_KEY, SPEC_KEYS, ToleranceSpec
 from .params import DEG, JointParams
 
@@ -421,12 +421,7 @@ class Variables(eqx.Module):
 
     def spec(self, t_vars_si, distribution="uniform") -> ToleranceSpec:
         flat = self.expand() @ np.asarray(t_vars_si, float)
-        return ToleranceSpec(Errors(**{f: flat[i * N_BALLS:(i + 1) * N_BALLS]
-                                       for i, f in enumerate(FIELDS)}), distribution)
-
-
-def _unflatten(flat) -> Errors:
-    return Errors(**{f: flat[i * N_BALLS:(i + 1) * N_BALLS] for i, f in enumerate(FIELDS)})
+        return ToleranceSpec(errors_from_flat(flat), distribution)
 
 
 def sample_metric(params, flat_errors, beta, settings, metric: str = "peak_to_peak"):
@@ -434,7 +429,7 @@ def sample_metric(params, flat_errors, beta, settings, metric: str = "peak_to_pe
     from .quasistatic import irregularity
     import optimistix as optx
 
-    r, result = irregularity(params, _unflatten(flat_errors), beta, settings)
+    r, result = irregularity(params, errors_from_flat(flat_errors), beta, settings)
     spr = settings.samples_per_revolution
     if metric == "peak_to_peak":
         y = metrics.peak_to_peak(r)
@@ -679,7 +674,7 @@ def _standard_samples(n: int, seed: int, distribution: str) -> np.ndarray:
     spec = ToleranceSpec(Errors(), distribution)
     key = jax.random.key(seed)
     xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(key, i)))(jnp.arange(n))
-    return np.concatenate([np.asarray(getattr(xi, f)) for f in FIELDS], axis=1)
+    return np.asarray(errors_to_flat(xi))
 
 
 def allocate(problem: AllocationProblem, params: JointParams | None = None, settings=None,

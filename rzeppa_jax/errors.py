@@ -123,6 +123,17 @@ PAPER_RADIUS_MM = 0.3
 PAPER_INCLINATION_DEG = 0.5
 
 
+def errors_from_flat(flat) -> Errors:
+    """The Errors of a flat vector of 30 entries (FIELDS order, six each): the layout of the
+    Monte Carlo samples xi and of the allocation's half-widths."""
+    return Errors(**{f: flat[..., i * N_BALLS:(i + 1) * N_BALLS] for i, f in enumerate(FIELDS)})
+
+
+def errors_to_flat(e: Errors):
+    """The inverse of ``errors_from_flat`` (leading batch axes kept)."""
+    return jnp.concatenate([jnp.asarray(getattr(e, f)) for f in FIELDS], axis=-1)
+
+
 def paper_flatness(key=None) -> Errors:
     """Cage flatness: h_j uniform in [-0.2, +0.2] mm for the six windows (explicit PRNG key)."""
     if key is None:

@@ -36,7 +36,7 @@ import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import metrics
-from .errors import FIELDS, N_BALLS, Errors
+from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from .params import DEG, MM, JointParams
 
 DISTRIBUTIONS = ("uniform", "normal")
@@ -201,7 +201,7 @@ def _evaluate_batch(params, spec: ToleranceSpec, beta, settings, key_data, idx):
     def one(i):
         xi = spec.standard_sample(jax.random.fold_in(key, i))
         out = _one_sample(params, spec.scale(xi), beta, settings)
-        out["xi"] = jnp.concatenate([getattr(xi, f) for f in FIELDS])
+        out["xi"] = errors_to_flat(xi)
         return out
 
     return jax.vmap(one)(idx)
@@ -319,8 +319,7 @@ def linear_contributions(spec: ToleranceSpec, params, beta, settings=None) -> di
     flat0 = jnp.zeros(len(FIELDS) * N_BALLS)
 
     def trace(flat):
-        e = Errors(**{f: flat[i * N_BALLS:(i + 1) * N_BALLS] for i, f in enumerate(FIELDS)})
-        return irregularity(params, e, beta, settings)[0][:-1]
+        return irregularity(params, errors_from_flat(flat), beta, settings)[0][:-1]
 
     g = np.asarray(jax.jit(jax.jacfwd(trace))(flat0))  # (n_theta, 30)
     t = np.concatenate([np.asarray(getattr(spec.half_width, f)) for f in FIELDS])

@@ -24,7 +24,7 @@ import numpy as np
 import optimistix as optx
 
 from . import metrics
-from .errors import FIELDS, N_BALLS, Errors
+from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from .params import DEG, JointParams
 from .simulate import SimulationError, SolverSettings, check_beta
 from .simulate import _simulate as _simulate_program
@@ -213,12 +213,8 @@ def value_and_grad(
     return _run(params, errors, beta, metric.weights(), metric.width, settings)
 
 
-def _flatten(e: Errors):
-    return jnp.concatenate([getattr(e, f) for f in FIELDS])
-
-
-def _unflatten(x) -> Errors:
-    return Errors(**{f: x[i * N_BALLS:(i + 1) * N_BALLS] for i, f in enumerate(FIELDS)})
+_flatten = errors_to_flat  # the shared 30-entry layout (errors.py)
+_unflatten = errors_from_flat
 
 
 def component_jacobian(params=None, errors=None, beta=15.0 * DEG, orders=(1, 2),

@@ -6,7 +6,6 @@ programs (forward, per-sample value and gradient, the verification's Monte Carlo
 built once.
 """
 
-import json
 import math
 
 import jax
