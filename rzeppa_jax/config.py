@@ -146,6 +146,14 @@ def _number(section, key, value):
     return v
 
 
+def _choice(section, key, value, allowed):
+    """A named option: a string among ``allowed`` (any other type is refused by name, not by
+    a TypeError from hashing a list)."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ConfigError(f"[{section}] {key} = {value!r}; allowed: {', '.join(allowed)}")
+    return value
+
+
 def _check_unknown(raw: dict):
     for section, body in raw.items():
         if section not in SECTIONS:
@@ -190,12 +198,8 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
                     f"{hi * disp:g}) {unit}"
                 )
             kwargs[field] = si
-    support = joint.get("cage_support", "free")
-    allowed_support = [c.value for c in CageSupport]
-    if support not in allowed_support:
-        raise ConfigError(
-            f"[joint] cage_support = {support!r}; allowed: {', '.join(allowed_support)}"
-        )
+    support = _choice("joint", "cage_support", joint.get("cage_support", "free"),
+                      [c.value for c in CageSupport])
     resolved_joint["cage_support"] = support
     try:
         params = JointParams(**kwargs, cage_support=CageSupport(support))
@@ -210,9 +214,7 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
         )
 
     # --- errors: optional preset case, then explicit arrays override it
-    case = errs.get("case", "ideal")
-    if case not in PAPER_CASES:
-        raise ConfigError(f"[errors] case = {case!r}; allowed: {', '.join(PAPER_CASES)}")
+    case = _choice("errors", "case", errs.get("case", "ideal"), list(PAPER_CASES))
     base = PAPER_CASES[case]()
     values, resolved_err = {}, {"case": case}
     for key, (field, fac, unit, limit) in ERROR_KEYS.items():
@@ -238,9 +240,7 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
         case = "custom"
 
     # --- solver: the method picks the settings object (dynamic or quasi-static)
-    method = solver.get("method", Method.DYNAMIC.value)
-    if method not in METHODS:
-        raise ConfigError(f"[solver] method = {method!r}; allowed: {', '.join(METHODS)}")
+    method = _choice("solver", "method", solver.get("method", Method.DYNAMIC.value), METHODS)
     dyn, qs = SolverSettings(), QuasiStaticSettings()
     resolved_solver = {"method": method}
     skw, qkw = {}, {}
@@ -248,9 +248,7 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
         if key == "method":
             continue
         if key == "integrator":
-            v = solver.get(key, dyn.solver)
-            if v not in SOLVERS:
-                raise ConfigError(f"[solver] {key} = {v!r}; allowed: {', '.join(sorted(SOLVERS))}")
+            v = _choice("solver", key, solver.get(key, dyn.solver), sorted(SOLVERS))
             skw["solver"] = v
         elif key == "inertial":
             v = solver.get(key, qs.inertial)
@@ -315,7 +313,7 @@ def _allocation(body: dict) -> dict:
                 v = [_number("allocation", key, x) for x in v]
             else:
                 for x in v:
-                    if x not in TOLERANCE_KEYS:
+                    if not isinstance(x, str) or x not in TOLERANCE_KEYS:
                         raise ConfigError(f"[allocation] fields: unknown tolerance {x!r}"
                                           f"{_suggest(str(x), TOLERANCE_KEYS)}")
         out[key] = v
@@ -351,11 +349,8 @@ def _allocation(body: dict) -> dict:
 def _tolerances(body: dict):
     from .montecarlo import DISTRIBUTIONS, ToleranceSpec
 
-    dist = body.get("distribution", "uniform")
-    if dist not in DISTRIBUTIONS:
-        raise ConfigError(
-            f"[tolerances] distribution = {dist!r}; allowed: {', '.join(DISTRIBUTIONS)}"
-        )
+    dist = _choice("tolerances", "distribution", body.get("distribution", "uniform"),
+                   list(DISTRIBUTIONS))
     values, resolved = {}, {"distribution": dist}
     for key, (default, limit) in TOLERANCE_KEYS.items():
         v = body.get(key, default)

@@ -77,7 +77,7 @@ class QuasiStaticSettings(eqx.Module):
         if self.samples_per_revolution < 32:
             raise ValueError(
                 f"QuasiStaticSettings.samples_per_revolution = {self.samples_per_revolution}; "
-                "at least 32 are needed to resolve orders up to 12 without aliasing"
+                "allowed: an integer >= 32 (to resolve orders up to 12 without aliasing)"
             )
         for name in ("rtol", "atol"):
             v = getattr(self, name)

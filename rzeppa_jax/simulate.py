@@ -119,8 +119,8 @@ class SolverSettings(eqx.Module):
                              " allowed: an integer >= 1")
         if self.samples_per_revolution < 32:
             raise ValueError(
-                f"SolverSettings.samples_per_revolution = {self.samples_per_revolution}; at "
-                "least 32 are needed to resolve orders up to 12 without aliasing"
+                f"SolverSettings.samples_per_revolution = {self.samples_per_revolution}; "
+                "allowed: an integer >= 32 (to resolve orders up to 12 without aliasing)"
             )
         if self.fixed_steps is not None and not (
             64 <= self.fixed_steps

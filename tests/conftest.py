@@ -5,10 +5,25 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import os  # noqa: E402
+
 import pytest  # noqa: E402
 
 import rzeppa_jax as rz  # noqa: E402
 from rzeppa_jax import metrics  # noqa: E402
+
+
+try:  # property tests (tests/test_config_fuzz.py)
+    from hypothesis import settings as _hyp_settings
+
+    # The gate must be reproducible: by default the same examples every run, so a bug the fuzzer
+    # finds is met (and fixed) by whoever wrote it, not at random on a later CI run.
+    # HYPOTHESIS_PROFILE=explore draws fresh ones: run it by hand to look for new bugs.
+    _hyp_settings.register_profile("repro", derandomize=True, print_blob=True)
+    _hyp_settings.register_profile("explore", derandomize=False, print_blob=True)
+    _hyp_settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repro"))
+except ImportError:
+    pass
 
 
 def mean_square(res):

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from rzeppa_jax import cli, config  # noqa: E402
@@ -65,8 +65,16 @@ def configs(draw):
     return raw
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# 1000 examples take ~3 s.  The explicit examples are bugs found by earlier random runs: a
+# list given for a named option raised TypeError (hashing), a too-small sample count said
+# neither "allowed" nor the bound
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(raw=configs())
+@example(raw={"errors": {"case": []}})
+@example(raw={"solver": {"integrator": ["kvaerno5"]}})
+@example(raw={"tolerances": {"distribution": {"a": 1}}})
+@example(raw={"allocation": {"fields": [["cage_flatness_mm"]]}})
+@example(raw={"solver": {"samples_per_revolution": 0}})
 def test_loader_rejects_bad_configs_with_one_line_naming_the_key(raw, tmp_path_factory):
     path = Path(tmp_path_factory.mktemp("cfg")) / "study.toml"
     path.write_text(_toml(raw))
