@@ -44,9 +44,12 @@ mm or deg; the coefficients are user inputs, the defaults are illustrative only)
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Callable
 
 import equinox as eqx
@@ -54,11 +57,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from tqdm import tqdm
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import metrics
+from . import _io, metrics
 from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
-from .montecarlo import FIELD_KEY, SPEC_KEYS, ToleranceSpec
+from .montecarlo import FIELD_KEY, SPEC_KEYS, ToleranceSpec, model_hash
 from .params import DEG, JointParams
 
 # ISO 2768-1 general tolerances (permissible deviations, +-), for the nominal size range that
@@ -455,6 +459,68 @@ def _batch_value_and_grad(params, beta, settings, t_flat, xi, metric):
     return jax.vmap(one)(xi)
 
 
+class EvaluationStore:
+    """Every model evaluation of an allocation, kept on disk as it completes, so that a
+    killed run resumes where it stopped (``--resume``); without a directory, in memory only
+    (a point the optimiser evaluates twice, as the final check of the returned point does,
+    is then evaluated once).
+
+    The optimiser is deterministic given the model's answers, so a resumed run replays the
+    iterations already made from the stored evaluations (exactly: the arrays are stored in
+    binary) and goes on with new ones; it ends with the result the uninterrupted run would
+    have given.  Each evaluation is one ``eval_NNNNN.npz`` (written atomically), keyed by a
+    digest of everything it depends on: the half-widths, the angle, the standard samples,
+    the metric and the joint and solver settings.  ``manifest.json`` records the problem,
+    the optimiser and the model, and a resume with any of them changed is refused.
+    """
+
+    def __init__(self, directory=None, manifest: dict | None = None, resume: bool = False):
+        self.entries, self.loaded, self.hits, self.hits_stored = {}, 0, 0, 0
+        self.dir = None if directory is None else Path(directory)
+        if self.dir is None:  # in memory only: a point evaluated twice is evaluated once
+            return
+        self.dir.mkdir(parents=True, exist_ok=True)
+        mpath = self.dir / "manifest.json"
+        if mpath.exists():
+            if not resume:
+                raise FileExistsError(
+                    f"{str(self.dir)!r} holds the checkpoint of an earlier allocation; pass "
+                    "resume=True (--resume) to continue it, or use another output folder")
+            old = json.loads(mpath.read_text())
+            if old != manifest:
+                diff = [k for k in manifest if old.get(k) != manifest[k]]
+                raise ValueError(f"cannot resume: the allocation in {str(self.dir)!r} differs "
+                                 f"in {', '.join(diff) or 'its manifest'}")
+        _io.write_json(mpath, manifest)
+        for path in sorted(self.dir.glob("eval_*.npz")):
+            with np.load(path) as z:
+                self.entries[str(z["key"])] = (z["y"], z["g"], z["ok"], True)
+        self.loaded = len(self.entries)
+
+    @staticmethod
+    def key(model: str, metric: str, t_flat, xi, beta) -> str:
+        h = hashlib.sha256(f"{model}|{metric}|".encode())
+        for a in (t_flat, xi, beta):
+            h.update(np.ascontiguousarray(np.asarray(a, np.float64)).tobytes())
+        return h.hexdigest()
+
+    def get(self, key):
+        """(values, gradients, ok) if evaluated before (``hits_stored`` counts those read
+        from disk), else None."""
+        hit = self.entries.get(key)
+        if hit is None:
+            return None
+        self.hits += 1
+        self.hits_stored += hit[3]
+        return hit[:3]
+
+    def put(self, key, y, g, ok):
+        if self.dir is not None:
+            _io.savez(self.dir / f"eval_{len(self.entries):05d}.npz", key=key, y=y, g=g,
+                      ok=ok)
+        self.entries[key] = (y, g, ok, False)
+
+
 class SampleEvaluator:
     """Per-sample metric and gradient w.r.t. the 30 half-widths for standard samples xi,
     in device-sharded chunks of ``chunk_size`` (4: the reverse-mode program of a chunk of 4
@@ -463,7 +529,10 @@ class SampleEvaluator:
     forward-only program would save ~30 % per evaluation but cost another ~50 s of
     compilation)."""
 
-    def __init__(self, params, settings, metric: str, chunk_size: int = 4, devices=None):
+    def __init__(self, params, settings, metric: str, chunk_size: int = 4, devices=None,
+                 store: EvaluationStore | None = None):
+        self.store = EvaluationStore() if store is None else store
+        self.model = model_hash(params, settings)
         as_array = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
         # traced, not baked in: one compiled program for every angle and joint
         self.params, self.settings = jax.tree.map(as_array, (params, settings))
@@ -477,6 +546,15 @@ class SampleEvaluator:
 
     def __call__(self, t_flat, xi: np.ndarray, beta):
         """values (n,), gradients (n, 30), ok (n,) at half-widths t_flat (SI)."""
+        key = self.store.key(self.model, self.metric, t_flat, xi, beta)
+        hit = self.store.get(key)
+        if hit is not None:
+            return hit
+        y, g, ok = self._evaluate(t_flat, xi, beta)
+        self.store.put(key, y, g, ok)
+        return y, g, ok
+
+    def _evaluate(self, t_flat, xi, beta):
         n = xi.shape[0]
         chunk = min(self.chunk, int(math.ceil(n / self.n_devices) * self.n_devices))
         n_pad = int(math.ceil(n / chunk) * chunk)
@@ -679,8 +757,14 @@ def _standard_samples(n: int, seed: int, distribution: str) -> np.ndarray:
 
 def allocate(problem: AllocationProblem, params: JointParams | None = None, settings=None,
              optimiser: OptimiserSettings = OptimiserSettings(), progress: bool = False,
-             verify: bool = True, baseline_histogram: bool = False) -> AllocationResult:
+             verify: bool = True, baseline_histogram: bool = False,
+             checkpoint_dir: str | Path | None = None, resume: bool = False
+             ) -> AllocationResult:
     """Allocate the tolerances of ``problem`` (module docstring); see ``AllocationResult``.
+
+    checkpoint_dir: if given, every model evaluation is kept there as it completes
+        (``EvaluationStore``); ``resume=True`` continues a killed run from it, to the result
+        the uninterrupted run gives.
 
     Raises InfeasibleTarget (with the tightest achievable value) when the target cannot be
     met with every tolerance at its lower bound.
@@ -721,7 +805,16 @@ def allocate(problem: AllocationProblem, params: JointParams | None = None, sett
         return float(v), np.asarray(g)
 
     xi = _standard_samples(problem.n_samples, problem.seed, problem.distribution)
-    evaluator = SampleEvaluator(params, settings, problem.metric)
+    store = EvaluationStore()
+    if checkpoint_dir is not None:
+        manifest = {"problem": repr(problem), "optimiser": repr(optimiser),
+                    "model_hash": model_hash(params, settings), "verify": verify,
+                    "baseline_histogram": baseline_histogram}
+        store = EvaluationStore(checkpoint_dir, manifest, resume)
+        if store.loaded and progress:
+            print(f"rzeppa: resuming from {store.loaded} stored model evaluations in "
+                  f"{str(store.dir)!r}", file=sys.stderr)
+    evaluator = SampleEvaluator(params, settings, problem.metric, store=store)
     con = PercentileConstraint(evaluator, problem.betas_deg, xi, problem.percentile,
                                problem.confidence)
 
@@ -765,12 +858,25 @@ def allocate(problem: AllocationProblem, params: JointParams | None = None, sett
         # start on the constraint: Q_p is close to homogeneous of degree 1 in t
         u0 = np.clip(np.log(base_eng * fac) + math.log(target / np.max(q_b)), u_lo, u_hi)
 
+        # in a terminal, a bar over max_iter with the time left (an upper bound: the run
+        # may converge sooner) under the iteration lines; in a log, the lines alone
+        bar = tqdm(total=optimiser.max_iter, unit="it", desc="  allocation", file=sys.stderr,
+                   disable=not (progress and sys.stderr.isatty()), leave=False)
+
         def cb(h):
             worst = max(h["constraints"])
-            log(f"  it {h['iteration']:3d}  cost {h['cost']:10.4f}  max Q/target "
-                f"{1 + worst:8.4f}  step {h['step']:.3g}")
+            line = (f"  it {h['iteration']:3d}  cost {h['cost']:10.4f}  max Q/target "
+                    f"{1 + worst:8.4f}  step {h['step']:.3g}")
+            if bar.disable:
+                log(line)
+            else:
+                bar.write(line, file=sys.stderr)
+                bar.update(1)
 
-        res = minimise(cost, constraints, u0, u_lo, u_hi, optimiser, cb)
+        try:
+            res = minimise(cost, constraints, u0, u_lo, u_hi, optimiser, cb)
+        finally:
+            bar.close()
         history = res.history
         if not np.isfinite(res.u).all() or res.reason.endswith("no iterate met the constraint"):
             raise AllocationError(f"allocation failed: {res.reason}")
@@ -855,6 +961,8 @@ def allocate(problem: AllocationProblem, params: JointParams | None = None, sett
         "returned_iteration": it,
         "iterations": len(history),
         "model_evaluations": con.evaluations,
+        "evaluations_from_checkpoint": store.hits_stored,
+        "evaluations_repeated": store.hits - store.hits_stored,
         "failed_sample_evaluations": con.failed,
         "verification": verification,
         "target_holds_on_fresh_sample": all(v["holds"] for v in verification)
@@ -866,7 +974,8 @@ def allocate(problem: AllocationProblem, params: JointParams | None = None, sett
 
 __all__ = [
     "AllocationProblem", "AllocationResult", "AllocationError", "InfeasibleTarget",
-    "CostModel", "OptimiserSettings", "OptimiserResult", "PercentileConstraint", "Variables",
+    "CostModel", "EvaluationStore", "OptimiserSettings", "OptimiserResult",
+    "PercentileConstraint", "Variables",
     "allocate", "minimise", "iso_class", "default_costs", "baseline_tolerances",
     "quantile_weights", "ISO_2768", "PROCESS_LIMIT",
 ]

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import platform
 import sys
 import time
@@ -16,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _x64  # noqa: F401
+from . import _io, _x64  # noqa: F401
 from .params import DEG, RPM
 
 MAX_ORDER = 12
@@ -41,14 +40,8 @@ def _out_dir(path: str, force: bool) -> Path:
     return out
 
 
-def _write_text(path: Path, text: str):
-    tmp = path.with_suffix(path.suffix + ".part")
-    tmp.write_text(text)
-    tmp.replace(path)  # atomic: a killed run never leaves a half-written file
-
-
-def _write_json(path: Path, data: dict):
-    _write_text(path, json.dumps(data, indent=2) + "\n")
+_write_text = _io.write_text  # atomic: a killed run never leaves a half-written file
+_write_json = _io.write_json
 
 
 def summarize(result, params, compile_s: float, run_s: float) -> dict:
@@ -111,7 +104,7 @@ def _manifest(study, args, wall_s: float) -> dict:
 def cmd_simulate(args) -> int:
     from . import config
     from .plots import revolution_figure
-    from .simulate import SimulationError, timed_simulate
+    from .simulate import SimulationError, SolverSettings, timed_simulate
 
     overrides = {
         "joint": {
@@ -139,9 +132,13 @@ def cmd_simulate(args) -> int:
         label += f" ({study.resolved['solver']['method']})"
     if not args.quiet:
         print(f"rzeppa: simulating {label} (first call compiles, ~1 min) ...", file=sys.stderr)
+    settings = study.settings
+    if isinstance(settings, SolverSettings) and not args.quiet and sys.stderr.isatty():
+        # a bar with the time left during the integration (terminals only: quiet in logs)
+        settings = dataclasses.replace(settings, progress=True)
     try:
         result, compile_s, run_s = timed_simulate(
-            study.params, study.errors, study.beta, study.settings
+            study.params, study.errors, study.beta, settings
         )
     except SimulationError as e:
         return _fail(str(e), code=1)
@@ -295,7 +292,7 @@ def cmd_montecarlo(args) -> int:
         summary["contributions_first_order"] = lin
     _write_json(out / "montecarlo.json", summary)
     xi = res.xi
-    np.savez(out / "samples.npz", ok=ok, xi=xi, **{f"{k}_pct": v for k, v in pct.items()},
+    _io.savez(out / "samples.npz", ok=ok, xi=xi, **{f"{k}_pct": v for k, v in pct.items()},
              **{key: xi[:, i * 6:(i + 1) * 6] * np.asarray(spec.to_engineering()[key])
                 for i, key in enumerate(mc.SPEC_KEYS)})
     name = args.metric.replace("_", " ")
@@ -414,7 +411,7 @@ def cmd_sensitivity(args) -> int:
                perturbed_errors=errors.to_engineering(), wall_time_s=time.perf_counter() - t0)
     _write_json(out / "sensitivity.json", tab)
     title = f"Sensitivities at beta = {study.beta / DEG:g} deg"
-    (out / "sensitivity.md").write_text(_sensitivity_markdown(tab, title))
+    _write_text(out / "sensitivity.md", _sensitivity_markdown(tab, title))
     sensitivity_figure(tab, title, out / "sensitivity.png")
     _write_json(out / "run.json", _manifest(study, args, time.perf_counter() - t0))
     if not args.quiet:
@@ -538,13 +535,26 @@ def cmd_allocate(args) -> int:
             raise UsageError(f"[allocation] optimiser = {conf['optimiser']!r}; allowed: "
                              "adam, lbfgs")
         opt = getattr(al.OptimiserSettings, conf["optimiser"])(max_iter=conf["max_iter"])
-        out = _out_dir(args.out, args.force)
+        if args.resume:
+            out = Path(args.out)
+            if not (out / "checkpoint" / "manifest.json").exists():
+                raise UsageError(f"--resume: {str(out)!r} holds no allocation checkpoint "
+                                 "(out/checkpoint/manifest.json) to continue")
+        else:
+            out = _out_dir(args.out, args.force)
+            if args.force:
+                import shutil
+
+                shutil.rmtree(out / "checkpoint", ignore_errors=True)
     except (config.ConfigError, UsageError, ValueError) as e:
         return _fail(str(e))
     t0 = time.perf_counter()
     try:
         res = al.allocate(problem, study.params, study.settings, opt, progress=not args.quiet,
-                          baseline_histogram=True)
+                          baseline_histogram=True, checkpoint_dir=out / "checkpoint",
+                          resume=args.resume)
+    except (FileExistsError, ValueError) as e:  # a checkpoint of another problem
+        return _fail(str(e))
     except al.InfeasibleTarget as e:
         _write_json(out / "allocation.json", {"infeasible": True, "message": str(e),
                                               "tightest_achievable_pct": e.tightest})
@@ -691,6 +701,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--out", default="results/allocate", help="output folder")
     a.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     a.add_argument("--quiet", action="store_true", help="no progress messages")
+    a.add_argument("--resume", action="store_true",
+                   help="continue a killed run in --out from its stored model evaluations")
     a.set_defaults(func=cmd_allocate)
     c = sub.add_parser("init-config", help="print a commented TOML template")
     c.set_defaults(func=cmd_init_config)
@@ -698,8 +710,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from ._cache import enable_compile_cache
+
     args = build_parser().parse_args(argv)
     args.argv = None if argv is None else list(argv)
+    # compiled programs kept on disk: a second run of a command loads them in seconds
+    # ($RZEPPA_CACHE_DIR, default ~/.cache/rzeppa_jax/xla; "off" to disable)
+    enable_compile_cache()
     return args.func(args)
 
 

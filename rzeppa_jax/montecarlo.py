@@ -25,17 +25,17 @@ import hashlib
 import json
 import math
 import sys
-import time
 from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import metrics
+from . import _io, metrics
 from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from .params import DEG, MM, JointParams
 
@@ -342,26 +342,30 @@ class MonteCarloResult:
     summary: dict
 
 
-def _manifest(spec, n, seed, beta, chunk_size, params, settings) -> dict:
+def model_hash(params, settings) -> str:
+    """A short digest of the joint and solver settings (every leaf and the tree structure):
+    what a resumed run must share with the run it continues."""
     leaves = jax.tree.leaves((params, settings))
     h = hashlib.sha256()
     for x in leaves:
         h.update(np.asarray(x, dtype=float).tobytes())
     h.update(repr((type(settings).__name__, jax.tree.structure((params, settings)))).encode())
+    return h.hexdigest()[:16]
+
+
+def _manifest(spec, n, seed, beta, chunk_size, params, settings) -> dict:
     return {
         "spec": spec.to_engineering(),
         "n": int(n),
         "seed": int(seed),
         "beta_deg": float(beta) / DEG,
         "chunk_size": int(chunk_size),
-        "model_hash": h.hexdigest()[:16],
+        "model_hash": model_hash(params, settings),
     }
 
 
 def _write_npz(path: Path, **arrays):
-    tmp = path.with_name(path.name + ".part.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)  # atomic: a killed run never leaves a half-written chunk
+    _io.savez(path, **arrays)  # atomic: a killed run never leaves a half-written chunk
 
 
 def monte_carlo(
@@ -433,14 +437,19 @@ def monte_carlo(
                 raise ValueError(
                     f"cannot resume: the run in {str(chunk_dir)!r} differs in {', '.join(diff)}"
                 )
-        mpath.write_text(json.dumps(manifest, indent=1) + "\n")
+        _io.write_json(mpath, manifest, indent=1)
 
     evaluate = None
     parts, new = [], 0
-    clock = [time.perf_counter(), time.perf_counter()]
+    # a bar with the time left, in a terminal only (quiet in logs); the first new chunk's
+    # time is mostly compilation, which tqdm's smoothed rate soon forgets
+    stored = [] if chunk_dir is None else [
+        c for c in range(n_chunks) if (chunk_dir / f"chunk_{c:05d}.npz").exists()]
+    bar = tqdm(total=n_chunks, initial=len(stored), unit="chunk", desc="  Monte Carlo",
+               file=sys.stderr, disable=not (progress and sys.stderr.isatty()), smoothing=0.1)
     for c in range(n_chunks):
         path = None if chunk_dir is None else chunk_dir / f"chunk_{c:05d}.npz"
-        if path is not None and path.exists():
+        if c in stored:
             with np.load(path) as z:
                 parts.append({k: z[k] for k in z.files})
             continue
@@ -455,10 +464,8 @@ def monte_carlo(
             _write_npz(path, **out)
         parts.append(out)
         new += 1
-        if progress:
-            _progress(c + 1, n_chunks, clock, new)
-    if progress and sys.stderr.isatty():
-        print(file=sys.stderr)
+        bar.update(1)
+    bar.close()
     if not parts:
         raise RuntimeError("no chunk was evaluated")
     cat = {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
@@ -481,23 +488,6 @@ def monte_carlo(
         if y.size > 4 * len(spec.active) * N_BALLS else None,
     }
     return MonteCarloResult(samples=cat, ok=ok, xi=xi, summary=summary)
-
-
-def _progress(done, total, t_first, new):
-    """A one-line bar with the time left, in a terminal only (quiet in logs).  The rate is
-    measured after the first new chunk, whose time is mostly compilation."""
-    if not sys.stderr.isatty():
-        return
-    el = time.perf_counter() - t_first[0]
-    if new == 1:
-        t_first[1] = time.perf_counter()
-        left = "?"
-    else:
-        rate = (time.perf_counter() - t_first[1]) / (new - 1)
-        left = f"{rate * (total - done):.0f}"
-    bar = "#" * int(30 * done / total)
-    print(f"\r  chunks [{bar:<30s}] {done}/{total}  {el:6.0f} s elapsed, ~{left:>4s} s left",
-          end="", file=sys.stderr, flush=True)
 
 
 __all__ = [

@@ -8,7 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import metrics  # noqa: E402
+from . import _io, metrics  # noqa: E402
 from .params import DEG  # noqa: E402
 
 
@@ -36,7 +36,7 @@ def revolution_figure(result, title: str, path):
     ax2.set_xticks(np.arange(0, 361, 60))
     ax2.legend(loc="best", fontsize=8)
     ax2.grid(alpha=0.3)
-    fig.savefig(path, dpi=120)
+    _io.savefig(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -55,7 +55,7 @@ def _beta_colors(betas):
 
 
 def _save(fig, path):
-    fig.savefig(path, dpi=130)
+    _io.savefig(fig, path, dpi=130)
     plt.close(fig)
 
 

@@ -6,12 +6,11 @@ exponents, ratios to the paper's values), so it stays true when the model change
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from . import plots
+from . import _io, plots
 from .study import CASES, ERROR_CASES, PAPER, PAPER_FIGURES, TITLES, dominant_order
 
 SIGNAL_FILES = ("irregularity", "bearing_force", "bearing_moment")
@@ -77,8 +76,8 @@ def write(data: dict, out: Path, meta: dict) -> list[str]:
             PAPER["flatness"]["irregularity_max_pct_15deg"], ref, out / "flatness_seeds.png",
         )
     payload = dict(data, meta=meta)
-    (out / "results.json").write_text(json.dumps(payload, indent=1) + "\n")
-    (out / "results.md").write_text(markdown(data, meta))
+    _io.write_json(out / "results.json", payload, indent=1)
+    _io.write_text(out / "results.md", markdown(data, meta))
     return expected_files(data)
 
 

@@ -92,6 +92,8 @@ class SolverSettings(eqx.Module):
         control (rtol / atol then unused): the solution is then a smooth function of every
         input, so its reverse-mode gradient is the exact derivative of the very function
         evaluated, with no noise from accepted/rejected steps (``sensitivity``).
+    progress: show a progress bar with the time left during the integration
+        (``diffrax.TqdmProgressMeter``, on stderr); a program of its own (compiled once).
     """
 
     rtol: float = 1e-5
@@ -105,6 +107,7 @@ class SolverSettings(eqx.Module):
     solver: str = eqx.field(static=True, default="kvaerno4")
     checkpoints: int | None = eqx.field(static=True, default=None)
     fixed_steps: int | None = eqx.field(static=True, default=None)
+    progress: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         for name in ("rtol", "atol", "newton_rtol", "newton_atol"):
@@ -388,6 +391,9 @@ def _simulate(params: JointParams, errors: Errors, beta, settings: SolverSetting
         max_steps=settings.max_steps,
         adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=settings.checkpoints),
         throw=False,
+        # ~1000 refreshes over a default run (~10^4 steps): no measurable cost
+        progress_meter=(diffrax.TqdmProgressMeter(refresh_steps=10) if settings.progress
+                        else diffrax.NoProgressMeter()),
     )
 
     def obs_at(theta, z):
@@ -474,33 +480,52 @@ def simulate(
     return run_checked(_simulate, params, errors, beta, settings, throw)
 
 
-def run_checked(program, params, errors, beta, settings, throw: bool):
-    """Defaults, input checks and the failure report around a jitted solution ``program``
-    (shared by the dynamic and the quasi-static paths)."""
+def _prepared(params, errors, beta, settings):
     require_x64()
     params = JointParams() if params is None else params
     errors = Errors.zeros() if errors is None else errors
-    concrete = not isinstance(beta, jax.core.Tracer)
-    if concrete:
+    if not isinstance(beta, jax.core.Tracer):
         check_beta(beta, params)
     # Python floats would be static to filter_jit (one compilation per value): make every
     # numeric leaf an array so one program serves all parameter, error and angle values.
     as_array = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     params, errors, settings = jax.tree.map(as_array, (params, errors, settings))
-    res = program(params, errors, as_array(beta), settings)
-    if throw and concrete and not isinstance(res.irregularity, jax.core.Tracer):
+    return params, errors, as_array(beta), settings
+
+
+def _checked(res, beta, throw: bool):
+    if (throw and not isinstance(beta, jax.core.Tracer)
+            and not isinstance(res.irregularity, jax.core.Tracer)):
         res.check(f"beta = {float(np.asarray(beta)) / DEG:.4g} deg")
     return res
 
 
+def run_checked(program, params, errors, beta, settings, throw: bool):
+    """Defaults, input checks and the failure report around a jitted solution ``program``
+    (shared by the dynamic and the quasi-static paths)."""
+    return _checked(program(*_prepared(params, errors, beta, settings)), beta, throw)
+
+
 def timed_simulate(params, errors, beta, settings):
-    """simulate() plus wall times: (result, compile_s, run_s) (compile by AOT lowering)."""
+    """simulate() plus wall times: (result, compile_s, run_s).  The program is lowered and
+    compiled ahead of time (compile_s; a cache hit if this process compiled it before), then
+    run once (run_s)."""
+    if isinstance(settings, Method):
+        settings = settings.default_settings()
+    settings = SolverSettings() if settings is None else settings
+    if isinstance(settings, SolverSettings):
+        program = _simulate
+    else:
+        from .quasistatic import QuasiStaticSettings, _quasistatic
+
+        if not isinstance(settings, QuasiStaticSettings):
+            raise TypeError(f"settings must be SolverSettings or QuasiStaticSettings, got "
+                            f"{type(settings).__name__}")
+        program = _quasistatic
+    args = _prepared(params, errors, beta, settings)
     t0 = time.perf_counter()
-    res = simulate(params, errors, beta, settings)
-    jax.block_until_ready(res)
-    first = time.perf_counter() - t0
+    compiled = program.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = simulate(params, errors, beta, settings)
-    jax.block_until_ready(res)
-    run = time.perf_counter() - t0
-    return res, first - run, run
+    res = jax.block_until_ready(compiled(*args))
+    return _checked(res, beta, True), compile_s, time.perf_counter() - t0

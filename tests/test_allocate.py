@@ -6,7 +6,9 @@ programs (forward, per-sample value and gradient, the verification's Monte Carlo
 built once.
 """
 
+import io
 import math
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -217,6 +219,57 @@ def test_infeasible_target_says_tightest_achievable():
     with pytest.raises(al.InfeasibleTarget, match="tightest achievable P80 is") as e:
         al.allocate(al.AllocationProblem(target_pct=1e-3, **REAL), optimiser=REAL_OPT)
     assert 1e-3 < e.value.tightest < 1e-2
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+@pytest.mark.xdist_group("allocation")
+def test_killed_allocation_resumes_to_the_uninterrupted_result(real_allocations, tmp_path,
+                                                               monkeypatch):
+    """Issue 8 #3-4: a run killed midway leaves its whole evaluations on disk and no result;
+    --resume replays them and ends, bit for bit, where the uninterrupted run (the fixture's,
+    same problem and seed) ended."""
+    problem = al.AllocationProblem(target_pct=0.1, **REAL)
+    ck = tmp_path / "checkpoint"
+    real_eval = al.SampleEvaluator._evaluate
+    calls = []
+
+    def killed_after_five(self, *a):  # Ctrl-C during the 6th model evaluation
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real_eval(self, *a)
+
+    monkeypatch.setattr(al.SampleEvaluator, "_evaluate", killed_after_five)
+    with pytest.raises(KeyboardInterrupt):
+        al.allocate(problem, optimiser=REAL_OPT, checkpoint_dir=ck)
+    monkeypatch.undo()
+    stored = sorted(p.name for p in ck.iterdir())
+    # five whole evaluations, no partial file left behind
+    assert stored == [f"eval_{i:05d}.npz" for i in range(5)] + ["manifest.json"]
+    with pytest.raises(FileExistsError, match="resume"):  # never silently started over
+        al.allocate(problem, optimiser=REAL_OPT, checkpoint_dir=ck)
+    with pytest.raises(ValueError, match="differs in problem"):
+        al.allocate(al.AllocationProblem(target_pct=0.06, **REAL), optimiser=REAL_OPT,
+                    checkpoint_dir=ck, resume=True)
+    tty = _Terminal()
+    monkeypatch.setattr(sys, "stderr", tty)  # in a terminal: the iteration lines and a bar
+    res = al.allocate(problem, optimiser=REAL_OPT, checkpoint_dir=ck, resume=True,
+                      progress=True)
+    monkeypatch.undo()
+    shown = tty.getvalue()
+    assert "resuming from 5 stored model evaluations" in shown
+    assert "it   0" in shown and "allocation" in shown and "<" in shown  # bar: time left
+    rep, ref = res.report, real_allocations[0.1].report
+    assert rep["evaluations_from_checkpoint"] == 5
+    # identical, not close: the same floats in the same order (exact equality is the claim)
+    for key in ("tolerances", "cost", "constraint_pct", "verification", "multipliers",
+                "returned_iteration", "iterations", "model_evaluations", "stopping"):
+        assert rep[key] == ref[key], key
+    assert res.history == real_allocations[0.1].history
 
 
 def test_cli_allocate_rejects_bad_input(tmp_path):

@@ -89,3 +89,54 @@ def test_quasistatic_method_writes_the_same_summary(tmp_path, qs_runs):
     amp = metrics.order_amplitudes(ref.irregularity, ref.samples_per_revolution)
     assert abs(s["ripple_harmonics"][2] / float(amp[2]) - 1) < 1e-12  # same numbers
     assert (out / "revolution.png").stat().st_size > 10_000
+
+
+class _Terminal:
+    """stderr as a terminal (isatty) that keeps what is written."""
+
+    def __init__(self, tty=True):
+        self.text, self.tty = [], tty
+
+    def write(self, s):
+        self.text.append(s)
+
+    def flush(self):
+        pass
+
+    def isatty(self):
+        return self.tty
+
+
+@pytest.mark.parametrize("tty, quiet, shown", [(True, False, True), (True, True, False),
+                                               (False, False, False)])
+def test_simulate_progress_bar_only_in_a_terminal(tmp_path, monkeypatch, tty, quiet, shown):
+    """The dynamic integration gets its progress meter (diffrax.TqdmProgressMeter: a bar
+    with the time left) in a terminal, never in a log or with --quiet.  The solve itself is
+    stubbed here: the meter is diffrax's (shown working in the slow test below)."""
+    import importlib
+    import sys
+
+    simulate = importlib.import_module("rzeppa_jax.simulate")  # the module, not the function
+    seen = {}
+
+    def stub(params, errors, beta, settings):
+        seen["progress"] = settings.progress
+        raise simulate.SimulationError("stub: not run")
+
+    monkeypatch.setattr(simulate, "timed_simulate", stub)
+    monkeypatch.setattr(sys, "stderr", _Terminal(tty))
+    argv = ["simulate", "--out", str(tmp_path / "o")] + (["--quiet"] if quiet else [])
+    assert cli.main(argv) == 1  # the stub's failure, reported
+    assert seen["progress"] is shown
+
+
+@pytest.mark.slow  # a program of its own (~40 s compile with Tsit5)
+def test_simulate_progress_bar_reaches_the_end(tmp_path, monkeypatch):
+    import sys
+
+    term = _Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    assert cli.main(["simulate", "--solver", "tsit5", "--beta", "15", "--out",
+                     str(tmp_path / "o")]) == 0
+    text = "".join(term.text)
+    assert "100.00%" in text and "<" in text, text[-500:]

@@ -49,10 +49,10 @@ def test_example_montecarlo_runs(tmp_path):
 @pytest.mark.xdist_group("allocation")
 def test_example_allocation_runs(tmp_path):
     out = tmp_path / "al"
-    assert cli.main(["allocate", "--config", str(EXAMPLES / "allocation.toml"), "--beta", "15",
-                     "--percentile", "80", "--samples", "16", "--confidence", "0.9",
-                     "--verify-samples", "16", "--max-iter", "3", "--out", str(out),
-                     "--quiet"]) == 0
+    args = ["allocate", "--config", str(EXAMPLES / "allocation.toml"), "--beta", "15",
+            "--percentile", "80", "--samples", "16", "--confidence", "0.9",
+            "--verify-samples", "16", "--max-iter", "3", "--out", str(out), "--quiet"]
+    assert cli.main(args) == 0
     rep = json.loads((out / "allocation.json").read_text())
     # the file's bounds and cost coefficients reached the problem
     rows = {r["name"]: r for r in rep["tolerances"]}
@@ -65,3 +65,14 @@ def test_example_allocation_runs(tmp_path):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert (out / name).stat().st_size > 10_000
     assert json.loads((out / "run.json").read_text())["command"].startswith("rzeppa")
+    # --resume on the finished run replays every model evaluation from out/checkpoint (no
+    # new one) and writes the same allocation: the run is reproducible from its files
+    first = json.loads((out / "allocation.json").read_text())
+    stored = sorted((out / "checkpoint").glob("eval_*.npz"))
+    assert stored and first["evaluations_from_checkpoint"] == 0  # kept as they completed
+    assert cli.main(args + ["--resume"]) == 0
+    again = json.loads((out / "allocation.json").read_text())
+    assert sorted((out / "checkpoint").glob("eval_*.npz")) == stored  # none new
+    assert again["evaluations_from_checkpoint"] >= len(stored)
+    for key in ("tolerances", "cost", "verification", "history"):
+        assert again[key] == first[key], key

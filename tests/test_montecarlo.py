@@ -1,6 +1,7 @@
 """Monte Carlo: the vmapped, sharded batch against single simulations, device-count
 independence, resuming, the statistics against known distributions, and bad input."""
 
+import io
 import json
 import os
 import subprocess
@@ -81,7 +82,13 @@ def test_same_numbers_on_two_forced_host_devices(tmp_path, mc_reference):
         assert np.all(diff <= 1e-12 * scale), (name, np.max(diff / scale))
 
 
-def test_resume_gives_the_uninterrupted_result(tmp_path, spec, params, mc_reference):
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_resume_gives_the_uninterrupted_result(tmp_path, spec, params, mc_reference,
+                                               monkeypatch):
     out = tmp_path / "run"
     part = mc.monte_carlo(spec, 8, SEED, BETA, params, chunk_size=CHUNK, out_dir=out,
                           max_chunks=1)
@@ -91,8 +98,13 @@ def test_resume_gives_the_uninterrupted_result(tmp_path, spec, params, mc_refere
     with pytest.raises(ValueError, match="cannot resume: .* differs in seed"):
         mc.monte_carlo(spec, 8, SEED + 1, BETA, params, chunk_size=CHUNK, out_dir=out,
                        resume=True)
+    tty = _Terminal()
+    monkeypatch.setattr(sys, "stderr", tty)  # a terminal: the progress bar shows
     full = mc.monte_carlo(spec, 8, SEED, BETA, params, chunk_size=CHUNK, out_dir=out,
-                          resume=True)
+                          resume=True, progress=True)
+    monkeypatch.undo()
+    # the bar starts at the stored chunk and ends complete, with its time left "<..."
+    assert "1/2" in tty.getvalue() and "2/2" in tty.getvalue() and "<" in tty.getvalue()
     assert full.summary["complete"]
     for name in mc.METRICS:
         np.testing.assert_array_equal(full.samples[name], mc_reference.samples[name])

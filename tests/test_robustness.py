@@ -25,20 +25,25 @@ def test_hertz_laws_finite_at_zero_deflection():
     assert np.all(np.isfinite(rate))
 
 
+@jax.jit
+def _jacobians(errors):
+    """d f / d z and d f / d errors of the right-hand side at the undeformed kinematic state
+    (one compiled program for both cases: op by op, the same took ~65 s)."""
+    p = rz.JointParams()
+    z = jnp.zeros(2 * NQ)
+
+    def f(z_, err):
+        return vector_field(0.3, z_, make_model(p, err, 15 * rz.DEG))
+
+    return jax.jacfwd(f)(z, errors), jax.jacrev(f, argnums=1)(z, errors)
+
+
 @pytest.mark.parametrize("case", ["ideal", "flatness"])
 def test_vector_field_jacobian_finite_where_springs_cross_zero(case):
     """At the undeformed kinematic state every spring of the ideal joint has exactly zero
     deflection: the right-hand side and its Jacobian (what the implicit solver uses) and its
     gradient with respect to every error stay finite."""
-    p = rz.JointParams()
-    errors = rz.PAPER_CASES[case]()
-    z = jnp.zeros(2 * NQ)
-
-    def f(err):
-        return vector_field(0.3, z, make_model(p, err, 15 * rz.DEG))
-
-    jac_z = jax.jacfwd(lambda z_: vector_field(0.3, z_, make_model(p, errors, 15 * rz.DEG)))(z)
-    jac_e = jax.jacrev(f)(errors)
+    jac_z, jac_e = _jacobians(rz.PAPER_CASES[case]())
     assert np.all(np.isfinite(np.asarray(jac_z)))
     for leaf in jax.tree.leaves(jac_e):
         assert np.all(np.isfinite(np.asarray(leaf)))

@@ -1,0 +1,43 @@
+"""Atomic file writes: every result file appears whole or not at all.
+
+A run killed midway (Ctrl-C, a time limit, a full disk) must not leave a half-written
+``montecarlo.json`` or figure that a later reader takes for a finished result.  Each writer
+writes a sibling ``<name>.part`` and renames it over the target (``os.replace`` is atomic on
+one file system)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def _part(path: Path) -> Path:
+    return path.with_name(path.name + ".part")
+
+
+def write_text(path, text: str) -> None:
+    path = Path(path)
+    tmp = _part(path)
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def write_json(path, data, indent: int = 2) -> None:
+    write_text(path, json.dumps(data, indent=indent) + "\n")
+
+
+def savez(path, **arrays) -> None:
+    path = Path(path)
+    tmp = _part(path)
+    with open(tmp, "wb") as f:  # a file object: numpy would append ".npz" to a name
+        np.savez(f, **arrays)
+    tmp.replace(path)
+
+
+def savefig(fig, path, **kw) -> None:
+    path = Path(path)
+    tmp = _part(path)
+    fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", **kw)
+    tmp.replace(path)
