@@ -6,6 +6,13 @@ an earlier run or by another process, loads in about a second.  The cache key co
 program, the JAX/XLA versions, the backend and the compile options, so a stale entry is
 never used.  The command line turns it on; library users call ``enable_compile_cache``
 themselves (importing the package changes no global setting but float64).
+
+Measured limit: JAX does not store programs that contain host callbacks, and on CPU
+equinox's runtime checks (``eqx.error_if``) are host callbacks.  The quasi-static programs
+have none (their angle check poisons with NaN instead, their linear solves run with
+``throw=False`` and report through result codes), so they are stored; the dynamic ones keep
+diffrax's run-time check of ``SaveAt(ts=...)`` and the gradient programs optimistix's
+implicit-derivative solve (lineax with its checks on), so those compile on every run.
 """
 
 from __future__ import annotations

@@ -168,29 +168,44 @@ def cmd_reproduce(args) -> int:
     the differences; figures, results.json and results.md in one folder."""
     import jax
 
-    from . import __version__, report, study
+    from . import __version__, config, report, study
     from .errors import PAPER_FLATNESS_SEED
     from .params import JointParams
     from .quasistatic import QuasiStaticSettings
     from .simulate import SimulationError, SolverSettings, simulate
 
+    params, resolved, ignored = JointParams(), None, []
     try:
-        out = _out_dir(args.out, args.force)
         if args.quick:
             method = "quasistatic"
-            settings = QuasiStaticSettings()
             plan = study.StudyPlan(flatness_seeds=8)
         else:
             method = args.method or "dynamic"
-            if method == "quasistatic":
-                if args.solver:
-                    raise UsageError("--solver applies to --method dynamic only")
-                settings = QuasiStaticSettings()
-            else:
-                settings = SolverSettings(solver=args.solver or "kvaerno4")
             plan = study.StudyPlan()
-    except (UsageError, ValueError) as e:
+        if method == "quasistatic" and args.solver:
+            raise UsageError("--solver applies to --method dynamic only")
+        if args.config is not None:
+            # the joint ([joint], but the paper's angles) and the solver ([solver]) from the
+            # file; the errors are the paper's three cases
+            st = config.load(args.config, {"solver": {
+                "method": "quasistatic" if args.quick else args.method,
+                "integrator": args.solver}})
+            params, settings, resolved = st.params, st.settings, st.resolved
+            method = resolved["solver"]["method"]
+            raw = config.tomllib.loads(Path(args.config).read_text())
+            ignored = [f"[{s}]" for s in ("errors", "tolerances", "allocation") if s in raw]
+            if "articulation_deg" in raw.get("joint", {}):
+                ignored.append("[joint] articulation_deg")
+        elif method == "quasistatic":
+            settings = QuasiStaticSettings()
+        else:
+            settings = SolverSettings(solver=args.solver or "kvaerno4")
+        out = _out_dir(args.out, args.force)
+    except (config.ConfigError, UsageError, ValueError) as e:
         return _fail(str(e))
+    if ignored and not args.quiet:
+        print(f"rzeppa: reproduce runs the paper's cases at its angles; ignoring "
+              f"{', '.join(ignored)} of {args.config}", file=sys.stderr)
     if not args.quiet:
         what = "quick study on the quasi-static path" if args.quick else f"full study ({method})"
         print(f"rzeppa: reproducing Valentini (2013), {what}; the first run of each program "
@@ -198,7 +213,7 @@ def cmd_reproduce(args) -> int:
     t0 = time.perf_counter()
     try:
         data = study.run_study(lambda p, e, b: simulate(p, e, b, settings), plan,
-                               JointParams(), progress=not args.quiet)
+                               params, progress=not args.quiet)
     except SimulationError as e:
         return _fail(str(e), code=1)
     meta = {
@@ -207,6 +222,8 @@ def cmd_reproduce(args) -> int:
         "settings": {f.name: _plain(getattr(settings, f.name))
                      for f in dataclasses.fields(settings)},
         "quick": bool(args.quick),
+        "config_file": args.config,
+        "config": resolved,
         "flatness_seed": PAPER_FLATNESS_SEED,
         "rzeppa_jax": __version__,
         "jax": jax.__version__,
@@ -415,6 +432,15 @@ def cmd_sensitivity(args) -> int:
     sensitivity_figure(tab, title, out / "sensitivity.png")
     _write_json(out / "run.json", _manifest(study, args, time.perf_counter() - t0))
     if not args.quiet:
+        # the answer in one glance: which tolerance, at its limit, excites most
+        rows = [(max(v.get("order_1_at_tolerance_pct") or 0, v.get("order_2_at_tolerance_pct")
+                     or 0), k, v) for k, v in tab["ideal"]["excitation"].items()
+                if v.get("tolerance")]
+        for amp, k, v in sorted(rows, key=lambda r: r[0], reverse=True)[:3]:
+            print(f"  {k} at {v['tolerance']:g} {v['unit'].split()[-1]}: order 1 "
+                  f"{v['order_1_at_tolerance_pct']:.3g} %, order 2 "
+                  f"{v['order_2_at_tolerance_pct']:.3g} % (one window / groove at its limit)",
+                  file=sys.stderr)
         print(f"  wrote {out}/sensitivity.json, sensitivity.md, sensitivity.png, run.json "
               f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     return 0
@@ -643,6 +669,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--quick", action="store_true",
         help="the same study on the quasi-static path (~2 min with compile; a smoke test)",
     )
+    r.add_argument("--config", help="TOML study file: its [joint] (not the angle) and [solver] "
+                   "apply; the errors are the paper's")
     r.add_argument("--method", choices=METHODS, help="solution path (default dynamic)")
     r.add_argument("--solver", choices=sorted(SOLVERS), help="dynamic integrator (default kvaerno4)")
     r.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")

@@ -250,11 +250,12 @@ def irregularity(
 # ----------------------------------------------------------------------------- sweep
 @eqx.filter_jit
 def _quasistatic(params: JointParams, errors: Errors, beta, settings: QuasiStaticSettings):
-    beta = eqx.error_if(
-        jnp.asarray(beta, dtype=jnp.float64),
-        (beta < 0) | (beta >= 2.0 * params.groove_inclination),
-        "articulation angle beta must lie in [0, 2 gamma): at 2 gamma the grooves are tangent",
-    )
+    # An angle outside [0, 2 gamma) (at 2 gamma the grooves are tangent) poisons the result
+    # with NaN, which ``SimulationResult.check`` reports; concrete angles never get here
+    # (``check_beta`` refuses them by name first).  Not ``eqx.error_if``: on CPU that is a
+    # host callback, and JAX's persistent compilation cache does not store a program with one.
+    beta = jnp.asarray(beta, dtype=jnp.float64)
+    beta = jnp.where((beta < 0) | (beta >= 2.0 * params.groove_inclination), jnp.nan, beta)
     model = make_model(params, errors, beta)
     n = settings.samples_per_revolution
     theta, z, zvel, result, steps = _sweep(model, settings)

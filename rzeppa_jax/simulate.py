@@ -326,13 +326,13 @@ def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256
 
     jac = lx.MatrixLinearOperator(jax.jacfwd(g)(zpos, theta0))
     dg_dtheta = jax.jvp(lambda th: g(zpos, th), (theta0,), (jnp.ones(()),))[1]
-    zvel = -lx.linear_solve(jac, dg_dtheta).value
+    zvel = -lx.linear_solve(jac, dg_dtheta, throw=False).value
 
     def dg_ds(s):
         return jax.jvp(lambda s_: g(zpos + s_ * zvel, theta0 + s_), (s,), (jnp.ones(()),))[1]
 
     d2g = jax.jvp(dg_ds, (jnp.zeros(()),), (jnp.ones(()),))[1]
-    zacc = -lx.linear_solve(jac, d2g).value
+    zacc = -lx.linear_solve(jac, d2g, throw=False).value
 
     # Dynamic correction: with the path's velocity and acceleration imposed, solve the full
     # equations of motion F(z, z', theta0) = z'' for the position.  This puts the start on the
@@ -357,11 +357,12 @@ def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256
 @eqx.filter_jit
 def _simulate(params: JointParams, errors: Errors, beta, settings: SolverSettings):
     params_gamma = params.groove_inclination
-    beta = eqx.error_if(
-        jnp.asarray(beta, dtype=jnp.float64),
-        (beta < 0) | (beta >= 2.0 * params_gamma),
-        "articulation angle beta must lie in [0, 2 gamma): at 2 gamma the grooves are tangent",
-    )
+    # An angle outside [0, 2 gamma) (at 2 gamma the grooves are tangent) poisons the result
+    # with NaN, which ``SimulationResult.check`` reports; concrete angles never get here
+    # (``check_beta`` refuses them by name first).  Not ``eqx.error_if``: on CPU that is a
+    # host callback, and JAX's persistent compilation cache does not store a program with one.
+    beta = jnp.asarray(beta, dtype=jnp.float64)
+    beta = jnp.where((beta < 0) | (beta >= 2.0 * params_gamma), jnp.nan, beta)
     model = make_model(params, errors, beta)
     z0, eq_result, residual = initial_state(model)
 

@@ -14,11 +14,11 @@ import rzeppa_jax as rz  # noqa: E402
 
 # One compilation cache on disk for both xdist workers (and the in-process CLI runs): a
 # program the other worker compiled loads in ~1 s instead of compiling again (measured on a
-# toy program: 10.2 s -> 0.7 s).  It persists between local runs (RZEPPA_TEST_CACHE moves
-# it; point it at an empty folder to time a cold run, which is what CI measures).
+# toy program: 10.2 s -> 0.7 s; of ours only the Monte Carlo batch qualifies, see
+# rzeppa_jax/_cache.py).  It persists between local runs (RZEPPA_TEST_CACHE moves it; point
+# it at an empty folder to time a cold run, which is what CI measures).
 rz.enable_compile_cache(os.environ.get("RZEPPA_TEST_CACHE")
                         or os.path.join(tempfile.gettempdir(), "rzeppa_jax_test_cache"))
-jax.config.update("jax_compilation_cache_max_size", 4 * 2**30)  # LRU beyond 4 GiB
 from rzeppa_jax import metrics  # noqa: E402
 
 

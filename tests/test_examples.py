@@ -18,10 +18,10 @@ def test_examples_load(name):
     assert study.resolved["joint"]["articulation_deg"] == 15.0
 
 
-@pytest.mark.slow  # ~80 s of its own compile (the CLI compiles ahead of time); run with -m slow
-def test_example_paper_case_simulates(tmp_path):
+def test_example_paper_case_simulates(tmp_path, qs_runs):
     """The paper's flatness case from its file; --method quasistatic keeps CI short (the
     file's dynamic path is what the README's quick start runs)."""
+    qs_runs("flatness", 15.0)  # the default quasi-static program, shared with other tests
     out = tmp_path / "sim"
     assert cli.main(["simulate", "--config", str(EXAMPLES / "paper_flatness.toml"),
                      "--method", "quasistatic", "--out", str(out), "--quiet"]) == 0
@@ -33,11 +33,12 @@ def test_example_paper_case_simulates(tmp_path):
     assert json.loads((out / "run.json").read_text())["config"]["errors"]
 
 
-@pytest.mark.slow  # ~75 s of its own compile; run with -m slow
 def test_example_montecarlo_runs(tmp_path):
     out = tmp_path / "mc"
+    # chunks of 4: the batch program of tests/test_montecarlo.py (compiled once, or loaded
+    # from the shared compilation cache)
     assert cli.main(["montecarlo", "--config", str(EXAMPLES / "montecarlo_paper_tolerances.toml"),
-                     "--n", "16", "--out", str(out), "--quiet"]) == 0
+                     "--n", "16", "--chunk-size", "4", "--out", str(out), "--quiet"]) == 0
     s = json.loads((out / "montecarlo.json").read_text())
     assert s["n"] == 16 and s["n_failed"] == 0
     assert s["tolerances"]["cage_flatness_mm"] == [0.2] * 6

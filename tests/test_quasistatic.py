@@ -115,6 +115,7 @@ def qs_metric(params):
 
 
 @pytest.mark.parametrize("case", ERROR_CASES)
+@pytest.mark.xdist_group("qs_gradient")  # one worker, one compile of the implicit gradient
 def test_implicit_gradient_matches_finite_differences(qs_metric, case):
     """d(mean square irregularity)/d(each of the 30 errors) by implicit differentiation
     against finite differences, within 1e-5 of the gradient's largest component.
@@ -147,6 +148,9 @@ def test_implicit_gradient_matches_finite_differences(qs_metric, case):
     assert np.max(np.abs(g - fd)) < 1e-5 * scale, np.max(np.abs(g - fd)) / scale
 
 
+# slow: ~640 s in the default suite (the reverse-mode and implicit-gradient compiles it needs
+# on one worker) pushed the suite past 20 min; run with -m slow (passed in the stop-14 run)
+@pytest.mark.slow
 @pytest.mark.parametrize("case, scale", [("groove_radius", 1.0), ("groove_inclination", 0.1)])
 @pytest.mark.xdist_group("sensitivity")  # shares the one reverse-mode program
 def test_implicit_gradient_matches_dynamic_gradient(params, qs_runs, qs_metric, dyn_metric,

@@ -4,6 +4,7 @@ the physics tests share, and `rzeppa reproduce --quick` end to end."""
 import json
 import math
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -112,7 +113,11 @@ def test_reproduce_rejects_solver_with_quasistatic(tmp_path, capsys):
 def quick_study(tmp_path_factory, qs_runs):
     qs_runs("ideal", 15.0)  # the quasi-static program, compiled once for the session
     out = tmp_path_factory.mktemp("reproduce")
-    assert cli.main(["reproduce", "--quick", "--out", str(out), "--quiet"]) == 0
+    # from the example study (issue 8): its [joint] and [solver] apply, its [errors] and
+    # angle do not (the study is the paper's cases at its angles)
+    example = Path(__file__).resolve().parent.parent / "examples" / "paper_flatness.toml"
+    assert cli.main(["reproduce", "--quick", "--config", str(example), "--out", str(out),
+                     "--quiet"]) == 0
     return out
 
 

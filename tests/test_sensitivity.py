@@ -6,6 +6,7 @@ Every value and gradient comes from one compiled program (``sensitivity._value_a
 shared by all metrics through its weight vector), so this module compiles once."""
 
 import json
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -221,7 +222,9 @@ def test_sensitivity_cli_writes_tables_consistent_with_the_library(tmp_path, par
     from rzeppa_jax import cli
 
     out = tmp_path / "sens"
-    argv = ["sensitivity", "--beta", "15", "--case", "flatness", "--out", str(out), "--quiet"]
+    # the paper's flatness case at 15 deg, from the example study (issue 8)
+    example = Path(__file__).resolve().parent.parent / "examples" / "paper_flatness.toml"
+    argv = ["sensitivity", "--config", str(example), "--out", str(out), "--quiet"]
     assert cli.main(argv) == 0
     tab = json.loads((out / "sensitivity.json").read_text())
     g = tab["perturbed"]["gradient"]["cage_flatness"]
