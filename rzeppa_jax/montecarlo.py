@@ -443,8 +443,8 @@ def monte_carlo(
     parts, new = [], 0
     # a bar with the time left, in a terminal only (quiet in logs); the first new chunk's
     # time is mostly compilation, which tqdm's smoothed rate soon forgets
-    stored = [] if chunk_dir is None else [
-        c for c in range(n_chunks) if (chunk_dir / f"chunk_{c:05d}.npz").exists()]
+    stored = set() if chunk_dir is None else {
+        c for c in range(n_chunks) if (chunk_dir / f"chunk_{c:05d}.npz").exists()}
     bar = tqdm(total=n_chunks, initial=len(stored), unit="chunk", desc="  Monte Carlo",
                file=sys.stderr, disable=not (progress and sys.stderr.isatty()), smoothing=0.1)
     for c in range(n_chunks):
