@@ -41,3 +41,24 @@ def savefig(fig, path, **kw) -> None:
     tmp = _part(path)
     fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", **kw)
     tmp.replace(path)
+
+
+def claim(directory, manifest: dict, resume: bool, held: str, noun: str) -> None:
+    """Take ``directory`` for a resumable run described by ``manifest`` (written to its
+    ``manifest.json``).  A folder that holds an earlier run is refused unless ``resume``, and a
+    resume whose manifest differs is refused naming the keys that differ.  held: what the
+    folder holds ("chunks of an earlier run"); noun: the run's name in messages."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    mpath = directory / "manifest.json"
+    if mpath.exists():
+        if not resume:
+            raise FileExistsError(
+                f"{str(directory)!r} holds {held}; pass resume=True (--resume) to continue it, "
+                "or use another output folder")
+        old = json.loads(mpath.read_text())
+        if old != manifest:
+            diff = [k for k in manifest if old.get(k) != manifest[k]]
+            raise ValueError(f"cannot resume: the {noun} in {str(directory)!r} differs in "
+                             f"{', '.join(diff) or 'its manifest'}")
+    write_json(mpath, manifest, indent=1)

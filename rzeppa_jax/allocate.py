@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import math
 import sys
 import time
@@ -479,19 +478,8 @@ class EvaluationStore:
         self.dir = None if directory is None else Path(directory)
         if self.dir is None:  # in memory only: a point evaluated twice is evaluated once
             return
-        self.dir.mkdir(parents=True, exist_ok=True)
-        mpath = self.dir / "manifest.json"
-        if mpath.exists():
-            if not resume:
-                raise FileExistsError(
-                    f"{str(self.dir)!r} holds the checkpoint of an earlier allocation; pass "
-                    "resume=True (--resume) to continue it, or use another output folder")
-            old = json.loads(mpath.read_text())
-            if old != manifest:
-                diff = [k for k in manifest if old.get(k) != manifest[k]]
-                raise ValueError(f"cannot resume: the allocation in {str(self.dir)!r} differs "
-                                 f"in {', '.join(diff) or 'its manifest'}")
-        _io.write_json(mpath, manifest)
+        _io.claim(self.dir, manifest, resume, "the checkpoint of an earlier allocation",
+                  "allocation")
         for path in sorted(self.dir.glob("eval_*.npz")):
             with np.load(path) as z:
                 self.entries[str(z["key"])] = (z["y"], z["g"], z["ok"], True)

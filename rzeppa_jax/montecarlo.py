@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import math
 import sys
 from pathlib import Path
@@ -423,21 +422,7 @@ def monte_carlo(
     chunk_dir = None
     if out_dir is not None:
         chunk_dir = Path(out_dir) / "chunks"
-        chunk_dir.mkdir(parents=True, exist_ok=True)
-        mpath = chunk_dir / "manifest.json"
-        if mpath.exists():
-            old = json.loads(mpath.read_text())
-            if not resume:
-                raise FileExistsError(
-                    f"{str(chunk_dir)!r} holds chunks of an earlier run; pass resume=True "
-                    "(--resume) to continue it, or use another output folder"
-                )
-            if old != manifest:
-                diff = [k for k in manifest if old.get(k) != manifest[k]]
-                raise ValueError(
-                    f"cannot resume: the run in {str(chunk_dir)!r} differs in {', '.join(diff)}"
-                )
-        _io.write_json(mpath, manifest, indent=1)
+        _io.claim(chunk_dir, manifest, resume, "chunks of an earlier run", "run")
 
     evaluate = None
     parts, new = [], 0
