@@ -46,7 +46,7 @@ _write_json = _io.write_json
 
 def summarize(result, params, compile_s: float, run_s: float) -> dict:
     """The summary.json content (engineering units; ripple as a fraction of omega_in)."""
-    from . import metrics
+    from . import metrics, study
 
     r = result.irregularity
     spr = result.samples_per_revolution
@@ -72,6 +72,8 @@ def summarize(result, params, compile_s: float, run_s: float) -> dict:
         ),
         "ball_groove_force_max_N": float(np.max(np.asarray(result.obs.ball_groove_force))),
         "ball_cage_force_max_N": float(np.max(np.abs(np.asarray(result.obs.ball_cage_force)))),
+        "contact_model": params.contact.name,
+        "peak_contact_force_N": float(np.max(study.contact_forces_per_ball(result.obs))),
         "compile_time_s": compile_s,
         "run_time_s": run_s,
         "method": result.method,

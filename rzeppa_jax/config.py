@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import FIELDS as ERROR_FIELDS
 from .errors import N_BALLS, PAPER_CASES, Errors
-from .params import _RANGES, DEG, MM, RPM, CageSupport, JointParams
+from .params import _RANGES, DEG, MM, RPM, CageSupport, ClearanceContact, JointParams, PaperContact
 from .quasistatic import QuasiStaticSettings
 from .simulate import SOLVERS, Method, SolverSettings
 
@@ -69,6 +69,20 @@ ERROR_KEYS = {
     "inner_groove_inclination_deg": ("inner_groove_inclination", DEG, "deg", 5.0),
     "outer_groove_inclination_deg": ("outer_groove_inclination", DEG, "deg", 5.0),
 }
+# [contact]: model = "paper" (default: the paper's springs) | "clearance" (one-sided flank and
+# window contacts with play, ``ClearanceContact``); the other keys apply to "clearance" only.
+CONTACT_MODELS = ["paper", "clearance"]
+CONTACT_KEYS = {  # key -> (ClearanceContact field, SI factor, unit, lower, upper)
+    "radial_clearance_mm": ("radial_clearance", MM, "mm", 0.0, 1.0),
+    "window_clearance_mm": ("window_clearance", MM, "mm", 0.0, 1.0),
+    "conformity": ("conformity", 1.0, "-", 1.0, 1.5),
+}
+CONTACT_DOC = {
+    "model": '"paper" (two-sided springs, zero clearance: the reproduction) or "clearance"',
+    "radial_clearance_mm": "total radial play of a ball between the tracks (clearance model)",
+    "window_clearance_mm": "total axial play of a ball in its cage window (clearance model)",
+    "conformity": "groove flank radius / ball radius, > 1 (clearance model)",
+}
 SOLVER_KEYS = {
     "method": str,  # solution path: dynamic | quasistatic
     "integrator": str,  # dynamic only
@@ -111,6 +125,7 @@ ALLOCATION_KEYS = {
 ALLOCATION_TABLES = ("lower", "upper", "cost_coefficients")
 SECTIONS = {
     "joint": set(JOINT_KEYS) | {"cage_support"},
+    "contact": set(CONTACT_KEYS) | {"model"},
     "errors": set(ERROR_KEYS) | {"case"},
     "solver": set(SOLVER_KEYS),
     "tolerances": set(TOLERANCE_KEYS) | {"distribution"},
@@ -201,8 +216,9 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
     support = _choice("joint", "cage_support", joint.get("cage_support", "free"),
                       [c.value for c in CageSupport])
     resolved_joint["cage_support"] = support
+    contact, resolved_contact = _contact(merged.get("contact", {}))
     try:
-        params = JointParams(**kwargs, cage_support=CageSupport(support))
+        params = JointParams(**kwargs, cage_support=CageSupport(support), contact=contact)
     except ValueError as e:
         raise ConfigError(f"[joint] {e}") from None
     beta_deg = resolved_joint["articulation_deg"]
@@ -281,10 +297,35 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
 
     tolerances, resolved_tol = _tolerances(merged.get("tolerances", {}))
     allocation = _allocation(merged.get("allocation", {}))
-    resolved = {"joint": resolved_joint, "errors": resolved_err, "solver": resolved_solver,
+    resolved = {"joint": resolved_joint, "contact": resolved_contact,
+                "errors": resolved_err, "solver": resolved_solver,
                 "tolerances": resolved_tol, "allocation": allocation}
     return Study(params, errors, beta_deg * DEG, settings, case if errs else "ideal", resolved,
                  tolerances, allocation)
+
+
+def _contact(body: dict):
+    """[contact] -> (PaperContact() | ClearanceContact(...), resolved dict in mm)."""
+    model = _choice("contact", "model", body.get("model", "paper"), CONTACT_MODELS)
+    defaults = ClearanceContact()
+    resolved = {"model": model}
+    if model == "paper":
+        extra = sorted(k for k in body if k != "model")
+        if extra:
+            raise ConfigError(f"[contact] {', '.join(extra)}: only used with model = "
+                              '"clearance" (the paper\'s springs have no clearance)')
+        return PaperContact(), resolved
+    kw = {}
+    for key, (field, fac, unit, lo, hi) in CONTACT_KEYS.items():
+        v = _number("contact", key, body.get(key, getattr(defaults, field) / fac))
+        ok = (v > lo if field == "conformity" else v >= lo) and v < hi
+        if not ok:
+            b = "(" if field == "conformity" else "["
+            raise ConfigError(f"[contact] {key} = {v:g} is out of range; allowed {b}{lo:g}, "
+                              f"{hi:g}){'' if unit == '-' else ' ' + unit}")
+        kw[field] = v * fac
+        resolved[key] = v
+    return ClearanceContact(**kw), resolved
 
 
 def _allocation(body: dict) -> dict:
@@ -394,6 +435,11 @@ def template() -> str:
     for key, (_, _, unit, default) in JOINT_KEYS.items():
         lines.append(f"{key} = {default!r:<10} # [{unit}] {JOINT_DOC[key]}")
     lines.append(f'cage_support = "free"      # {JOINT_DOC["cage_support"]}')
+    lines += ["", "[contact]", f'model = "paper"            # {CONTACT_DOC["model"]}']
+    cdef = ClearanceContact()
+    for key, (field, fac, unit, _, _) in CONTACT_KEYS.items():
+        v = getattr(cdef, field) / fac
+        lines.append(f"# {key} = {v:<8g} # [{unit}] {CONTACT_DOC[key]}")
     lines += [
         "",
         "[errors]",

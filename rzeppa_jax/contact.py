@@ -40,3 +40,20 @@ def hertz_force_magnitude(k, x2):
 def length_rate(d, d_dot):
     """d|d|/dt, faded to zero for |d| << RATE_EPS where the direction is undefined."""
     return jnp.sum(d * d_dot, axis=-1) / jnp.sqrt(jnp.sum(d * d, axis=-1) + RATE_EPS**2)
+
+
+def one_sided_energy(k, delta):
+    """V = (2/5) k max(delta, 0)^(5/2): a one-sided Hertz contact on penetration ``delta``.
+
+    C2 at onset (force k delta^(3/2) and stiffness 1.5 k delta^(1/2) both vanish there), with
+    the double-``where`` mask so that no derivative is NaN where the contact is open."""
+    pos = delta > 0.0
+    safe = jnp.where(pos, delta, 1.0)
+    return jnp.where(pos, 0.4 * k * safe**2.5, 0.0)
+
+
+def one_sided_force(k, delta):
+    """F = k max(delta, 0)^(3/2)."""
+    pos = delta > 0.0
+    safe = jnp.where(pos, delta, 1.0)
+    return jnp.where(pos, k * safe**1.5, 0.0)

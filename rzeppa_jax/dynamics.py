@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from . import clearance as _cl
 from .contact import hertz_energy_scalar, hertz_energy_vec, length_rate
 from .errors import Errors
 from .geometry import (
@@ -61,8 +62,16 @@ def make_model(params: JointParams, errors: Errors, beta) -> Model:
 
 
 # ----------------------------------------------------------------------------- kinematics
+def n_coordinates(params: JointParams) -> int:
+    """Number of generalised coordinates: 15 (paper's half-balls) or 21 (clearance model)."""
+    return _cl.NQ if params.is_clearance else NQ
+
+
 def positions(model: Model, q, t):
-    """World positions of the inner and outer half-balls (6, 3) each, and the cage normal."""
+    """World positions of the inner and outer half-balls (6, 3) each, and the cage normal.
+    (Clearance model: ``clearance.positions``.)"""
+    if model.params.is_clearance:
+        return _cl.positions(model, q, t)
     theta = model.params.omega_in * t
     r_in = rot_z(theta)
     r_out = rot_y(model.beta) @ rot_z(theta + q[TWIST])
@@ -98,8 +107,11 @@ def deflections(model: Model, x_in, x_out, m):
     return d, s
 
 
-def potential(model: Model, x_in, x_out, m):
+def potential(model: Model, x_in, x_out, *m):
     """Hertz potential energy of the 12 springs, V = (2/5) k |x|^(5/2) (eqs 6-7) [J]."""
+    if model.params.is_clearance:
+        return _cl.potential(model, x_in, x_out, m[0], m[1])
+    (m,) = m
     p = model.params
     d, s = deflections(model, x_in, x_out, m)
     return jnp.sum(hertz_energy_vec(p.k_ball_ball, d)) + jnp.sum(
@@ -116,6 +128,8 @@ def deflection_rates(model: Model, x_in, x_out, m, v_in, v_out, m_dot):
 
 def rayleigh(model: Model, x, v):
     """Rayleigh dissipation function 1/2 sum c (rate of deflection)^2 (eq. 8) [W/2]."""
+    if model.params.is_clearance:
+        return _cl.rayleigh(model, x, v)
     p = model.params
     rate_bb, rate_bc = deflection_rates(model, *x, *v)
     return 0.5 * p.damping_ball_groove * jnp.sum(rate_bb**2) + 0.5 * p.damping_ball_cage * jnp.sum(
@@ -137,6 +151,8 @@ def cartesian_forces(model: Model, x, v):
 
 def kinetic_energy(model: Model, q, qd, t):
     """Half-balls, outer ring and cage tilt (the driven inner ring's constant energy left out)."""
+    if model.params.is_clearance:
+        return _cl.kinetic_energy(model, q, qd, t, velocities)
     p = model.params
     _, (v_in, v_out, m_dot) = velocities(model, q, qd, t)
     omega_o = p.omega_in + qd[TWIST]
@@ -186,6 +202,11 @@ def accelerations_and_powers(model: Model, q, qd, t):
     p = model.params
     qdd, x, v, f = _accelerations(model, q, qd, t)
     omega = p.omega_in
+    if p.is_clearance:
+        # f[0]: force of the inner ring on each ball (inner-ring frame), through its centre
+        torque_in = jnp.sum(x[0][:, 0] * f[0][:, 1] - x[0][:, 1] * f[0][:, 0])
+        p_out = p.torque * (omega + qd[TWIST])
+        return qdd, torque_in * omega, p_out, dissipation_power(model, x, v)
     u, ud, udd = q[U_IN], qd[U_IN], qdd[U_IN]
     pt = model.inner.point(u)
     tg = model.inner.tangent(u)
@@ -209,6 +230,11 @@ def _accelerations(model: Model, q, qd, t):
     mh = p.half_ball_mass
     omega = p.omega_in
     gen, x, v, f = generalized_forces(model, q, qd, t)
+    if p.is_clearance:
+        qdd = _cl.accelerations(
+            model, q, qd, gen, p.cage_support is CageSupport.FREE, _cage_mass_bias
+        )
+        return qdd, x, v, f
 
     # inner half-balls: ring turning at constant omega about z (ring-frame Kane equations);
     # m R^2 u_dd + m omega^2 T_z P_z = Q  (T = dP/du, T.P = 0 on a circle)
@@ -285,6 +311,10 @@ class Observables(eqx.Module):
     output_power: Float[Array, ""]
     dissipation: Float[Array, ""]
     energy: Float[Array, ""]  # kinetic + potential
+    ball_torque: Float[Array, "6"]  # share of the input torque carried by ball j [N m]
+    # clearance model only (None for the paper's springs): normal force on each flank,
+    # columns [inner -, inner +, outer -, outer +] (- / + : the side of the groove) [N]
+    flank_force: Float[Array, "6 4"] | None = None
 
 
 def observe(model: Model, q, qd, t, inertial: bool = True) -> Observables:
@@ -292,6 +322,8 @@ def observe(model: Model, q, qd, t, inertial: bool = True) -> Observables:
     pure statics of the same configuration (springs only: no inertial loads of the
     half-balls, no damper forces), consistent with a pure-statics equilibrium."""
     p = model.params
+    if p.is_clearance:
+        return _observe_clearance(model, q, qd, t, inertial)
     mh = p.half_ball_mass
     x, v = velocities(model, q, qd, t)
     if inertial:
@@ -336,4 +368,44 @@ def observe(model: Model, q, qd, t, inertial: bool = True) -> Observables:
         output_power=p.torque * omega_out,
         dissipation=dissipation_power(model, x, v) if inertial else jnp.zeros(()),
         energy=kinetic_energy(model, q, qd, t) + potential(model, *x),
+        ball_torque=-(x_in[:, 0] * load_in[:, 1] - x_in[:, 1] * load_in[:, 0]),
+    )
+
+
+def _observe_clearance(model: Model, q, qd, t, inertial: bool) -> Observables:
+    """``observe`` for the clearance model: every contact force acts through a ball centre,
+    and the balls are free bodies, so the rings feel the contact forces alone."""
+    p = model.params
+    x, v = velocities(model, q, qd, t)
+    if inertial:
+        f = cartesian_forces(model, x, v)
+    else:
+        f = jax.tree.map(jnp.negative, jax.grad(lambda x_: potential(model, *x_))(x))
+    load_in, load_out, c_w = _cl.ring_loads(model, x, f, t, q)
+    m = x[3]
+    mom_in = jnp.sum(jnp.cross(c_w, load_in), axis=0)
+    mom_out = jnp.sum(jnp.cross(c_w, load_out), axis=0)
+    axis = outer_axis(model.beta)
+    input_torque = -mom_in @ E_Z
+    flank, _ = _cl.contact_forces(model, x, v, inertial)
+    f_cage = f[2] @ m  # force of the cage on each ball along m (its window faces only)
+    omega_out = p.omega_in + qd[TWIST]
+    return Observables(
+        omega_out=omega_out,
+        twist=q[TWIST],
+        input_torque=input_torque,
+        inner_bearing_force=-jnp.sum(load_in, axis=0),
+        inner_bearing_moment=-(mom_in - (mom_in @ E_Z) * E_Z),
+        outer_bearing_force=-jnp.sum(load_out, axis=0),
+        outer_bearing_moment=-(mom_out - (mom_out @ axis) * axis),
+        cage_reaction=jnp.sum(f_cage) * m,
+        ball_groove_force=jnp.sqrt(jnp.sum(f[0] ** 2, axis=-1)),
+        ball_cage_force=f_cage,
+        cage_normal=m,
+        input_power=input_torque * p.omega_in,
+        output_power=p.torque * omega_out,
+        dissipation=dissipation_power(model, x, v) if inertial else jnp.zeros(()),
+        energy=kinetic_energy(model, q, qd, t) + potential(model, *x),
+        ball_torque=-(c_w[:, 0] * load_in[:, 1] - c_w[:, 1] * load_in[:, 0]),
+        flank_force=flank,
     )

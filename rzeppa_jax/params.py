@@ -37,6 +37,65 @@ class CageSupport(enum.Enum):
     BISECTOR = "bisector"
 
 
+class PaperContact(eqx.Module):
+    """The paper's connections (eqs 5-7): one two-sided Hertz spring per ball between its two
+    half-balls, which sit exactly on their groove medial circles, and a two-sided ball-cage
+    spring, all with zero clearance.  The reproduction default."""
+
+    name = "paper"
+
+
+class ClearanceContact(eqx.Module):
+    """One-sided flank and window contacts with clearance (beyond the paper; ``clearance``).
+
+    Each ball is one rigid body (its centre free in 3D, no half-balls).  Each groove has a
+    gothic-arch cross-section: two flanks, circular arcs of radius ``conformity * R_ball``,
+    that touch a ball centred on the medial circle at the pressure angle alpha; each flank is
+    a one-sided Hertz contact on its actual penetration (eq. 2 with the local curvatures).
+    Each cage window has two plane faces, one-sided.
+
+    radial_clearance: total radial play of a ball between the inner and outer tracks [m]
+        (a per-flank gap of radial_clearance cos(alpha) / 2).  Default 20 um: the order of the
+        radial play of automotive ball joints; Valentini gives none.
+    window_clearance: total axial play of a ball between the two faces of its window [m].
+        Default 10 um (windows are ground to a small play or a light press fit; no value in
+        the paper).
+    conformity: flank radius over ball radius.  Default 1.04: ball bearings use 1.03-1.06
+        (groove curvature ratio f = 0.515-0.53, Harris & Kotzalas, Rolling Bearing Analysis);
+        the joint's own value is not published in the paper.
+    regularising_stiffness: a linear spring [N/m] from each ball centre to each of its two
+        medial circles and to its window's mid-plane (forces between ball and ring or cage, so
+        global statics stay exact), critically damped.  It only matters where a ball (or the
+        cage) would otherwise float freely in its play (singular statics): 1e3 N/m is 1e-5 of
+        a loaded flank's stiffness (~1e8 N/m) and gives at most 0.3 N for a ball 0.3 mm off
+        its circles.
+    """
+
+    radial_clearance: float = 20e-6
+    window_clearance: float = 10e-6
+    conformity: float = 1.04
+    regularising_stiffness: float = 1e3
+    name = "clearance"
+
+    def __check_init__(self):
+        checks = {
+            "radial_clearance": (0.0, 1e-3, "mm", 1e3, "[0, 1) mm"),
+            "window_clearance": (0.0, 1e-3, "mm", 1e3, "[0, 1) mm"),
+            "conformity": (1.0, 1.5, "", 1.0, "(1, 1.5)"),
+            "regularising_stiffness": (0.0, 1e8, "N/m", 1.0, "(0, 1e8) N/m"),
+        }
+        for name, (lo, hi, unit, fac, allowed) in checks.items():
+            v = _concrete(getattr(self, name))
+            if v is None:
+                continue
+            ok_lo = v >= lo if allowed.startswith("[") else v > lo
+            if not (math.isfinite(v) and ok_lo and v < hi):
+                raise ValueError(
+                    f"ClearanceContact.{name} = {v * fac:.6g}{(' ' + unit) if unit else ''} "
+                    f"is out of range; allowed {allowed}"
+                )
+
+
 def _concrete(x) -> float | None:
     """The value of a scalar leaf if it is concrete (not traced by jit/grad/vmap), else None."""
     if isinstance(x, jax.core.Tracer):
@@ -91,6 +150,7 @@ class JointParams(eqx.Module):
     cage_mass: float = 0.25  # [kg]
     damping_ratio: float = 0.05  # fraction of critical damping, eq. (8)
     cage_support: CageSupport = eqx.field(static=True, default=CageSupport.FREE)
+    contact: PaperContact | ClearanceContact = eqx.field(default_factory=PaperContact)
 
     def __check_init__(self):
         for name, (lo, hi, lo_incl, unit, fac) in _RANGES.items():
@@ -112,6 +172,11 @@ class JointParams(eqx.Module):
                 f"JointParams.ball_radius = {rb * 1e3:.6g} mm does not fit groove_radius = "
                 f"{rg * 1e3:.6g} mm: six balls on that circle overlap; allowed: ball_radius "
                 f"< groove_radius / 2 = {0.5 * rg * 1e3:.6g} mm"
+            )
+        if not isinstance(self.contact, (PaperContact, ClearanceContact)):
+            raise ValueError(
+                f"JointParams.contact = {self.contact!r}; allowed: PaperContact() or "
+                "ClearanceContact(...)"
             )
         if not isinstance(self.cage_support, CageSupport):
             raise ValueError(
@@ -178,6 +243,52 @@ class JointParams(eqx.Module):
     @property
     def damping_ball_cage(self):
         return _damping(self.k_ball_cage, self.nominal_ball_cage_load, self)
+
+
+    # --- clearance contact model (``ClearanceContact``) ----------------------------------
+    @property
+    def is_clearance(self) -> bool:
+        return isinstance(self.contact, ClearanceContact)
+
+    @property
+    def ball_mass(self):
+        return 2.0 * self.half_ball_mass
+
+    def k_flank(self, ring_sign):
+        """Stiffness of F = k delta^(3/2) of one flank contact (eq. 2 inverted) [N/m^1.5].
+
+        K_D = 1.5 / (sum of the four principal curvatures at the contact) as in Roark (eq. 4
+        is its approximation): ball 2/R_ball, flank cross-section -1/rho (concave, rho =
+        conformity R_ball), along the track cos(alpha)/r_c by Meusnier (r_c = R_groove -+
+        R_ball cos alpha the radius of the contact circle; convex on the inner ring, ring_sign
+        -1, concave on the outer, +1).  lambda as the paper's ball-groove value.
+        """
+        rb, alpha = self.ball_radius, self.pressure_angle
+        rho = self.contact.conformity * rb
+        r_c = self.groove_radius + ring_sign * rb * jnp.cos(alpha)
+        curv = 2.0 / rb - 1.0 / rho - ring_sign * jnp.cos(alpha) / r_c
+        k_d = 1.5 / curv
+        return (1.0 / self.lambda_ball_groove) ** 1.5 * jnp.sqrt(k_d) / self.c_e
+
+    @property
+    def nominal_flank_load(self):
+        """Normal force on the loaded flank of each groove, ideal joint at beta = 0 (hand
+        statics of one ball): T / (6 R sin(alpha) cos(gamma)) [N]."""
+        return self.torque / (
+            6.0 * self.groove_radius * jnp.sin(self.pressure_angle)
+            * jnp.cos(self.groove_inclination)
+        )
+
+    def flank_damping_nominal(self, ring_sign):
+        """Eq. (8) for a flank: 5 % of critical at the nominal flank load, whole-ball mass."""
+        k = self.k_flank(ring_sign)
+        k_lin = 1.5 * k ** (2.0 / 3.0) * self.nominal_flank_load ** (1.0 / 3.0)
+        return self.damping_ratio * 2.0 * jnp.sqrt(k_lin * self.ball_mass)
+
+    @property
+    def window_damping_nominal(self):
+        k_lin = 1.5 * self.k_ball_cage ** (2.0 / 3.0) * self.nominal_ball_cage_load ** (1.0 / 3.0)
+        return self.damping_ratio * 2.0 * jnp.sqrt(k_lin * self.ball_mass)
 
 
 def _damping(k, load, p: JointParams):

@@ -149,6 +149,45 @@ def cage_support_figure(sens: dict, cases, titles: dict, path, max_order: int = 
     _save(fig, path)
 
 
+def contact_model_figure(cmp: dict, titles: dict, path):
+    """Paper's springs versus the clearance model: peak contact force per ball (top, log
+    scale) and largest |irregularity| against beta (bottom), one column per case."""
+    cases = list(cmp["cases"])
+    models = cmp["models"]
+    fig, axes = plt.subplots(2, len(cases), figsize=(3.6 * len(cases), 6.4),
+                             constrained_layout=True, squeeze=False)
+    balls = np.arange(6)
+    for k, case in enumerate(cases):
+        per_beta = cmp["cases"][case]
+        ref = list(per_beta)[-1]
+        ax = axes[0][k]
+        for i, m in enumerate(models):
+            f = np.asarray(per_beta[ref][m]["contact"]["peak_contact_force_per_ball_N"])
+            ax.bar(balls + (i - 0.5) * 0.4, f, 0.4, label=m)
+        ax.set_yscale("log")
+        ax.set_xticks(balls, [str(j) for j in balls])
+        ax.set_xlabel("ball j")
+        ax.set_title(f"{titles[case].split(' (')[0]}\npeak contact force, β = {ref} deg",
+                     fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+        ax = axes[1][k]
+        betas = [float(b) for b in per_beta]
+        for i, m in enumerate(models):
+            y = [per_beta[b][m]["irregularity_pct"]["max_abs"] for b in per_beta]
+            ax.plot(betas, y, "o-" if i == 0 else "s--", label=m)
+        ax.set_xlabel("articulation β [deg]")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("largest normal force [N]")
+    axes[1][0].set_ylabel("largest |ω_o/ω_in − 1| [%]")
+    axes[0][0].legend(fontsize=8, title="contact model", title_fontsize=8)
+    c = cmp["clearance"]
+    fig.suptitle("The paper's two-sided springs against one-sided contacts with clearance "
+                 f"(radial {c['radial_clearance_mm']:g} mm, window {c['window_clearance_mm']:g} "
+                 f"mm, conformity {c['conformity']:g})", fontsize=10)
+    _save(fig, path)
+
+
 def scaling_figure(sens: dict, cases, titles: dict, path):
     """Dominant-order irregularity against error size and against beta (log-log), with the
     measured exponents."""

@@ -33,7 +33,8 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
-from .dynamics import CAGE, NQ, TWIST, Model, make_model, observe, positions, potential
+from . import clearance as _cl
+from .dynamics import CAGE, TWIST, Model, make_model, observe, positions, potential
 from .errors import Errors
 from .params import DEG, CageSupport, JointParams
 from .simulate import (
@@ -42,7 +43,7 @@ from .simulate import (
     _equilibrium_residual,
     _kinematic_reference,
     _residual_weights,
-    nominal_twist_guess,
+    start_guess,
     run_checked,
 )
 
@@ -125,41 +126,55 @@ def _static_forces(model: Model, q, t):
     return gen.at[TWIST].add(-model.params.torque)
 
 
-def _initial_guess(model: Model):
-    return nominal_twist_guess(model.params)
+def _initial_guess(model: Model, theta):
+    return start_guess(model, theta)
 
 
-def _solve(model: Model, theta, guess, settings: QuasiStaticSettings, solver):
+def _solve(model: Model, theta, guess, settings: QuasiStaticSettings, solver, max_steps=None):
     sol = optx.root_find(
         lambda z, th: residual(z, th, model, settings.inertial),
         solver,
         jax.lax.stop_gradient(guess),  # the root does not depend on where the search began
         args=theta,
-        max_steps=settings.max_steps,
+        max_steps=settings.max_steps if max_steps is None else max_steps,
         adjoint=optx.ImplicitAdjoint(),
         throw=False,
     )
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
-def _trust_region(settings):
+def _trust_region(settings, model: Model | None = None):
     # globalisation only: loose tolerances, then Newton polishes (near the root a trust region
-    # at round-off level may cycle on rejected steps instead of terminating)
+    # at round-off level may cycle on rejected steps instead of terminating).  The clearance
+    # model's soft directions (clearance.NEWTON_ATOL) need a looser step test still.
+    if model is not None and model.params.is_clearance:
+        return optx.Dogleg(rtol=1e-6, atol=1e-2)
     return optx.Dogleg(rtol=1e-6, atol=1e-4)
 
 
-def _newton(settings):
+def _newton(settings, model: Model):
     # LU on the materialised 15 x 15 Jacobian: optimistix's default linear solver for the
     # function operator gave wild steps here (cond(G_z) ~ 1e2, yet 1e7-urad iterates)
-    return optx.Newton(rtol=settings.rtol, atol=settings.atol, linear_solver=lx.LU())
+    atol = settings.atol
+    if model.params.is_clearance:
+        atol = jnp.maximum(atol, _cl.NEWTON_ATOL)
+    return optx.Newton(rtol=settings.rtol, atol=atol, linear_solver=lx.LU())
 
 
 def _solve_one(model: Model, theta, settings: QuasiStaticSettings):
     """From the ideal kinematic configuration: trust region (robust where Hertz stiffness
     vanishes at zero deflection) to 1e-6 relative, then Newton to full precision."""
-    z, r1, n1 = _solve(model, theta, _initial_guess(model), settings, _trust_region(settings))
-    z, r2, n2 = _solve(model, theta, z, settings, _newton(settings))
-    return z, optx.RESULTS.where(r1 == optx.RESULTS.successful, r2, r1), n1 + n2
+    # the clearance model starts from balls seated in their play, where only the flank
+    # conformity holds them across their contact normals: the trust region needs 40-70 steps
+    # there (measured at 15 deg), against 10-25 for the paper's springs
+    steps = settings.max_steps * (4 if model.params.is_clearance else 1)
+    z, _, n1 = _solve(model, theta, _initial_guess(model, theta), settings,
+                      _trust_region(settings, model), steps)
+    # the trust region only has to bring Newton into its basin: the result is Newton's (a
+    # trust region that stalls short of its own step test but leaves Newton converging has
+    # found the root)
+    z, r2, n2 = _solve(model, theta, z, settings, _newton(settings, model))
+    return z, r2, n1 + n2
 
 
 def _sweep(model: Model, settings: QuasiStaticSettings):
@@ -180,7 +195,15 @@ def _sweep(model: Model, settings: QuasiStaticSettings):
 
         def step(carry, th):
             z, v, th_prev = carry
-            z1, r1, n1 = _solve(model, th, z + v * (th - th_prev), settings, _newton(settings))
+            guess = z + v * (th - th_prev)
+            if model.params.is_clearance:
+                # a contact that opens or closes between two angles (lift-off) can throw plain
+                # Newton off; the trust region from the predictor costs 2-5 steps more
+                guess, _, n0 = _solve(model, th, guess, settings,
+                                      _trust_region(settings, model), 4 * settings.max_steps)
+            z1, r1, n1 = _solve(model, th, guess, settings, _newton(settings, model))
+            if model.params.is_clearance:
+                n1 = n1 + n0
             v1 = path_derivative(model, z1, th, inertial)
             return (z1, v1, th), (z1, v1, r1, n1)
 
@@ -215,8 +238,8 @@ def equilibrium(
     g = jax.vmap(lambda zz, th: residual(zz, th, model, settings.inertial))(z, flat)
     norm = jnp.max(jnp.abs(g), axis=-1)
     return (
-        z.reshape(theta.shape + (NQ,)),
-        res.reshape(theta.shape),
+        z.reshape(theta.shape + z.shape[-1:]),
+        jax.tree.map(lambda r: r.reshape(theta.shape), res),
         norm.reshape(theta.shape),
     )
 

@@ -16,7 +16,7 @@ from .study import CASES, ERROR_CASES, PAPER, PAPER_FIGURES, TITLES, dominant_or
 SIGNAL_FILES = ("irregularity", "bearing_force", "bearing_moment")
 _SIGNAL_KEYS = dict(zip(SIGNAL_FILES, ("irregularity_pct", "bearing_force_N",
                                        "bearing_moment_Nm")))
-SIDE_FIGURES = ("pressure_angle.png", "cage_support.png", "scaling.png",
+SIDE_FIGURES = ("pressure_angle.png", "cage_support.png", "contact_model.png", "scaling.png",
                 "flatness_decomposition.png", "flatness_seeds.png")
 
 
@@ -29,6 +29,7 @@ def expected_files(data: dict) -> list[str]:
     present = {
         "pressure_angle.png": "pressure_angle" in sens,
         "cage_support.png": "cage_support" in sens,
+        "contact_model.png": "contact_model" in sens,
         "scaling.png": "beta_growth" in sens,
         "flatness_decomposition.png": "flatness_decomposition" in sens,
         "flatness_seeds.png": "flatness_seeds" in sens,
@@ -61,6 +62,8 @@ def write(data: dict, out: Path, meta: dict) -> list[str]:
     if "cage_support" in sens:
         plots.cage_support_figure(sens["cage_support"], ERROR_CASES, TITLES,
                                   out / "cage_support.png")
+    if "contact_model" in sens:
+        plots.contact_model_figure(sens["contact_model"], TITLES, out / "contact_model.png")
     if "beta_growth" in sens:
         plots.scaling_figure(sens, ERROR_CASES, TITLES, out / "scaling.png")
     if "flatness_decomposition" in sens:
@@ -135,6 +138,59 @@ def comparison_table(data: dict) -> list[str]:
             f"{PAPER[case]['bearing_orders']} |"
         )
     return rows
+
+
+def _lost_words(intervals: list) -> str:
+    if not intervals:
+        return "-"
+    return ", ".join(f"{a:.0f}-{b:.0f}" for a, b in intervals)
+
+
+def contact_table(cmp: dict) -> list[str]:
+    """Both contact models side by side: a row per case, angle and model."""
+    rows = [
+        "| case | β [deg] | model | max \\|r\\| [%] | dominant order | bearing force mean / "
+        "p-p [N] | peak contact force [N] | peak per ball 0..5 [N] | torque share of ball 0 "
+        "(mean, min) [N m] | groove contact lost (ball: input angle, deg) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for case, per_beta in cmp["cases"].items():
+        for b, by_model in per_beta.items():
+            for m, rec in by_model.items():
+                irr, f, c = rec["irregularity_pct"], rec["bearing_force_N"], rec["contact"]
+                lost = "; ".join(f"{j}: {_lost_words(iv)}"
+                                 for j, iv in enumerate(c["groove_contact_lost_deg"]) if iv)
+                per_ball = " / ".join(f"{x:.3g}" for x in c["peak_contact_force_per_ball_N"])
+                rows.append(
+                    f"| {case} | {b} | {m} | {_g(irr['max_abs'])} | "
+                    f"{dominant_order(irr['orders']) if irr['peak_to_peak'] > 0 else '-'} | "
+                    f"{f['mean']:.4g} / {_g(f['peak_to_peak'])} | "
+                    f"{c['peak_contact_force_N']:.4g} | {per_ball} | "
+                    f"{c['ball_torque_mean_Nm'][0]:.3g}, {c['ball_torque_min_Nm'][0]:.3g} | "
+                    f"{lost or 'none'} |"
+                )
+    return rows
+
+
+def contact_discussion(cmp: dict) -> list[str]:
+    models = cmp["models"]
+    c = cmp["clearance"]
+    parts = []
+    for case, per_beta in cmp["cases"].items():
+        b = list(per_beta)[-1]
+        peaks = {m: per_beta[b][m]["contact"]["peak_contact_force_N"] for m in models}
+        irr = {m: per_beta[b][m]["irregularity_pct"]["max_abs"] for m in models}
+        parts.append(
+            f"{case} at {b} deg: peak contact force "
+            + " vs ".join(f"{peaks[m]:.4g} N ({m})" for m in models)
+            + ", largest |r| " + " vs ".join(f"{_g(irr[m])} % ({m})" for m in models))
+    return [
+        f"- **Contact model** (clearance model: radial play {c['radial_clearance_mm']:g} mm, "
+        f"window play {c['window_clearance_mm']:g} mm, flank conformity {c['conformity']:g}): "
+        + "; ".join(parts) + ". Where a ball cannot reach a flank it carries nothing, where "
+        "a groove is too shallow for its play it is an interference in either model (see "
+        "README, \"Contact with clearance\")."
+    ]
 
 
 def _orders_words(orders, share: float = 0.1) -> str:
@@ -217,6 +273,8 @@ def discussion(data: dict) -> list[str]:
             a1, a2 = r1["irregularity_pct"]["orders"], r2["irregularity_pct"]["orders"]
             parts.append(f"{c}: order 1 {_g(a1[1])} % ({s1}) vs {_g(a2[1])} % ({s2})")
         lines.append(f"- **Cage support.** {'; '.join(parts)}.")
+    if "contact_model" in sens:
+        lines += contact_discussion(sens["contact_model"])
     if "flatness_decomposition" in sens:
         dec = sens["flatness_decomposition"]
         parts = []
@@ -261,4 +319,11 @@ def markdown(data: dict, meta: dict) -> str:
     ]
     for case in data["cases"]:
         lines += [f"## {TITLES[case]}", "", *case_table(data, case), ""]
+    if "contact_model" in data["sensitivity"]:
+        lines += ["## Contact model: the paper's springs against contact with clearance", "",
+                  "Figure: contact_model.png. Peak contact force: the largest normal force "
+                  "of any ball on a groove flank (the paper's model: its ball-ball spring, "
+                  "eq. 6) or a cage window over the revolution. Contact lost: the force of "
+                  "the inner ring on the ball below 1 % of its nominal.", "",
+                  *contact_table(data["sensitivity"]["contact_model"]), ""]
     return "\n".join(lines)

@@ -40,6 +40,8 @@ from .dynamics import (
     make_model,
     observe,
 )
+from . import clearance as _cl
+from .dynamics import n_coordinates
 from .errors import Errors
 from .geometry import kinematic_u_derivatives
 from .params import DEG, CageSupport, JointParams
@@ -222,6 +224,8 @@ class SimulationResult(eqx.Module):
 
 # ----------------------------------------------------------------------------- vector field
 def _kinematic_reference(model: Model, theta):
+    if model.params.is_clearance:
+        return _cl.kinematic_reference(model, theta)
     u, du, ddu = kinematic_u_derivatives(model.params, model.beta, theta)
     pad = jnp.zeros(3)
     return (
@@ -233,9 +237,10 @@ def _kinematic_reference(model: Model, theta):
 
 def _physical(model: Model, theta, z):
     omega = model.params.omega_in
+    nq = n_coordinates(model.params)
     qk, dqk, _ = _kinematic_reference(model, theta)
-    q = qk + STATE_SCALE * z[:NQ]
-    qd = omega * (dqk + STATE_SCALE * z[NQ : 2 * NQ])
+    q = qk + STATE_SCALE * z[:nq]
+    qd = omega * (dqk + STATE_SCALE * z[nq : 2 * nq])
     return q, qd, theta / omega
 
 
@@ -246,21 +251,23 @@ def vector_field(theta, z, model: Model):
 
 def _vector_field(theta, z, model: Model):
     omega = model.params.omega_in
+    nq = n_coordinates(model.params)
     qk, dqk, ddqk = _kinematic_reference(model, theta)
-    q = qk + STATE_SCALE * z[:NQ]
-    qd = omega * (dqk + STATE_SCALE * z[NQ : 2 * NQ])
+    q = qk + STATE_SCALE * z[:nq]
+    qd = omega * (dqk + STATE_SCALE * z[nq : 2 * nq])
     qdd, p_in, p_out, p_diss = accelerations_and_powers(model, q, qd, theta / omega)
     zvel_dot = (qdd / omega**2 - ddqk) / STATE_SCALE
     if model.params.cage_support is CageSupport.BISECTOR:
         zvel_dot = zvel_dot.at[CAGE].set(0.0)
-    return jnp.concatenate([z[NQ : 2 * NQ], zvel_dot]), (p_in, p_out, p_diss)
+    return jnp.concatenate([z[nq : 2 * nq], zvel_dot]), (p_in, p_out, p_diss)
 
 
 def augmented_vector_field(theta, y, model: Model):
     """State plus two work accounts integrated by the solver itself (in ENERGY_SCALE units):
     net work in minus out, and energy dissipated.  Adaptive quadrature is exact where a
     trapezoid on the output grid is not: loads that unload balls have sharp features."""
-    dz, (p_in, p_out, p_diss) = _vector_field(theta, y[: 2 * NQ], model)
+    nq = n_coordinates(model.params)
+    dz, (p_in, p_out, p_diss) = _vector_field(theta, y[: 2 * nq], model)
     omega = model.params.omega_in
     works = jnp.stack([p_in - p_out, p_diss]) / (omega * ENERGY_SCALE)
     return jnp.concatenate([dz, works])
@@ -270,8 +277,9 @@ def _equilibrium_residual(zpos, args):
     """Accelerations with the relative velocity set to zero: quasi-static balance incl. the
     inertial loads of steady rotation."""
     model, theta = args
-    z = jnp.concatenate([zpos, jnp.zeros(NQ)])
-    res = vector_field(theta, z, model)[NQ:]
+    nq = zpos.shape[0]
+    z = jnp.concatenate([zpos, jnp.zeros(nq)])
+    res = vector_field(theta, z, model)[nq:]
     if model.params.cage_support is CageSupport.BISECTOR:
         res = res.at[CAGE].set(zpos[CAGE])
     return res
@@ -280,6 +288,8 @@ def _equilibrium_residual(zpos, args):
 def _residual_weights(p: JointParams):
     """Generalised masses that turn the acceleration residual into a force-like one, so the
     least-squares solver weighs the light half-balls and the heavy outer ring alike."""
+    if p.is_clearance:
+        return _cl.residual_weights(p)
     i_d = p.cage_diametral_inertia
     mu = p.half_ball_mass * p.groove_radius**2
     return jnp.concatenate([jnp.stack([p.outer_inertia, i_d, i_d]), jnp.full(12, mu)])
@@ -288,9 +298,24 @@ def _residual_weights(p: JointParams):
 def nominal_twist_guess(p: JointParams):
     """Ideal kinematics twisted by the nominal elastic twist (balls equally loaded), in state
     units: the start of every equilibrium search."""
+    if p.is_clearance:
+        return jnp.zeros(_cl.NQ).at[TWIST].set(_cl.nominal_twist(p) / STATE_SCALE)
     d_nom = (p.nominal_ball_groove_load / p.k_ball_ball) ** (2.0 / 3.0)
     twist0 = -d_nom / (p.groove_radius * jnp.cos(p.groove_inclination))
     return jnp.zeros(NQ).at[TWIST].set(twist0 / STATE_SCALE)
+
+
+def start_guess(model: Model, theta):
+    """Where every equilibrium search starts, in state units: the ideal kinematics twisted by
+    the nominal elastic twist (clearance model: each ball also seated by its actual grooves,
+    ``clearance.seat_guess``)."""
+    p = model.params
+    guess = nominal_twist_guess(p)
+    if p.is_clearance:
+        qk, _, _ = _kinematic_reference(model, theta)
+        q = _cl.seat_guess(model, theta, STATE_SCALE * guess[TWIST])
+        guess = (q - qk) / STATE_SCALE
+    return guess
 
 
 def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256):
@@ -308,7 +333,9 @@ def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256
     p = model.params
     theta0 = jnp.asarray(theta0, dtype=jnp.float64)
     weights = _residual_weights(p)
-    guess = nominal_twist_guess(p)
+    guess = start_guess(model, theta0)
+    if p.is_clearance:  # soft across the contact normals: see clearance.NEWTON_ATOL
+        atol = max(atol, _cl.NEWTON_ATOL)
     sol = optx.least_squares(
         lambda z, args: _equilibrium_residual(z, args) * weights,
         optx.Dogleg(rtol=rtol, atol=atol),
@@ -339,7 +366,7 @@ def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256
     # periodic orbit up to O((omega/omega_n)^4) and leaves only a tiny transient in the lightly
     # damped torsion and cage modes (about 1 % of critical).
     def dyn_residual(zp, args):
-        f = vector_field(theta0, jnp.concatenate([zp, zvel]), model)[NQ:] - zacc
+        f = vector_field(theta0, jnp.concatenate([zp, zvel]), model)[zp.shape[0]:] - zacc
         if p.cage_support is CageSupport.BISECTOR:
             f = f.at[CAGE].set(zp[CAGE])
         return f * weights
@@ -401,15 +428,16 @@ def _simulate(params: JointParams, errors: Errors, beta, settings: SolverSetting
         q, qd, t = _physical(model, theta, z)
         return observe(model, q, qd, t)
 
-    obs = jax.vmap(obs_at)(sol.ts, sol.ys[:, : 2 * NQ])
+    nq = n_coordinates(params)
+    obs = jax.vmap(obs_at)(sol.ts, sol.ys[:, : 2 * nq])
     return SimulationResult(
         beta=beta,
         t=sol.ts / params.omega_in,
         theta_in=sol.ts,
-        irregularity=STATE_SCALE * sol.ys[:, NQ + TWIST],
+        irregularity=STATE_SCALE * sol.ys[:, nq + TWIST],
         obs=obs,
-        net_work=ENERGY_SCALE * sol.ys[:, 2 * NQ],
-        dissipated_energy=ENERGY_SCALE * sol.ys[:, 2 * NQ + 1],
+        net_work=ENERGY_SCALE * sol.ys[:, 2 * nq],
+        dissipated_energy=ENERGY_SCALE * sol.ys[:, 2 * nq + 1],
         initial_residual=residual,
         num_steps=sol.stats["num_steps"],
         num_accepted_steps=sol.stats["num_accepted_steps"],

@@ -30,7 +30,7 @@ from .errors import (
     Errors,
     paper_flatness,
 )
-from .params import DEG, MM, CageSupport, JointParams
+from .params import DEG, MM, CageSupport, ClearanceContact, JointParams, PaperContact
 
 MAX_ORDER = 12
 ERROR_CASES = ("flatness", "groove_radius", "groove_inclination")
@@ -91,6 +91,7 @@ class StudyPlan:
     pressure_angles_deg: tuple[float, ...] = (30.0, 45.0, 60.0)
     error_scales: tuple[float, ...] = (0.5, 1.0, 2.0)
     cage_support: bool = True
+    contact_comparison: bool = True  # the error cases with the other contact model too
     flatness_decomposition: bool = True
     flatness_seeds: int = 16  # other random flatness patterns (the paper's is not published)
 
@@ -112,6 +113,14 @@ class StudyPlan:
             raise ValueError(f"error scales must be positive, got {self.error_scales}")
 
 
+def _clearance_dict(p: JointParams) -> dict:
+    c = p.contact
+    return {"radial_clearance_mm": float(c.radial_clearance) / MM,
+            "window_clearance_mm": float(c.window_clearance) / MM,
+            "conformity": float(c.conformity),
+            "regularising_stiffness_N_per_m": float(c.regularising_stiffness)}
+
+
 def _periodic(x):
     return np.asarray(x)[:-1]
 
@@ -130,6 +139,65 @@ def _signal_stats(x, spr: int, scale: float = 1.0) -> dict:
         "mean": float(np.mean(p)),
         "peak_to_peak": float(np.max(p) - np.min(p)),
         "orders": _orders(x, spr).tolist(),
+    }
+
+
+LOST_FRACTION = 0.01  # a ball "has lost contact" below 1 % of its nominal load
+
+
+def _intervals(mask, theta_deg) -> list[list[float]]:
+    """[start, end] input angles [deg] of the runs where ``mask`` holds (periodic samples)."""
+    out, start = [], None
+    for i, m in enumerate(mask):
+        if m and start is None:
+            start = theta_deg[i]
+        if not m and start is not None:
+            out.append([float(start), float(theta_deg[i])])
+            start = None
+    if start is not None:
+        out.append([float(start), float(theta_deg[-1])])
+    return out
+
+
+def contact_forces_per_ball(obs, sl=slice(None)) -> np.ndarray:
+    """Largest normal contact force of each ball, groove or cage, over the samples ``sl``
+    (6,) [N]: the clearance model's flank forces, or the paper's ball-ball spring force
+    (eq. 6: the force on each of the ball's two groove contacts) and ball-cage force."""
+    groove = np.asarray(obs.flank_force if obs.flank_force is not None
+                        else np.asarray(obs.ball_groove_force)[..., None])[sl]
+    cage = np.abs(np.asarray(obs.ball_cage_force)[sl])
+    return np.maximum(groove.max(axis=(0, 2)), cage.max(axis=0))
+
+
+def contact_record(result, params: JointParams) -> dict:
+    """Contact loads of one run (last revolution): the peak contact force (largest ball-groove
+    or ball-cage normal force), per ball and overall [N]; each ball's share of the torque
+    [N m] (mean, min); and where each ball loses contact (its force from the inner ring, or
+    from the cage, below 1 % of the nominal), as input-angle intervals [deg]."""
+    spr = result.samples_per_revolution
+    sl = slice(-spr - 1, None)
+    obs = result.obs
+    cage = np.abs(np.asarray(obs.ball_cage_force)[sl])
+    per_ball = contact_forces_per_ball(obs, sl)
+    torque = np.asarray(obs.ball_torque)[sl]
+    theta = np.asarray(result.theta_in)[sl]
+    theta_deg = (theta - theta[0]) / DEG
+    inner = np.asarray(obs.ball_groove_force)[sl]  # force of the inner ring on the ball
+    f_groove_nom = float(params.nominal_flank_load if params.is_clearance
+                         else params.nominal_ball_groove_load)
+    f_cage_nom = float(params.nominal_ball_cage_load)
+    return {
+        "model": params.contact.name,
+        "peak_contact_force_N": float(per_ball.max()),
+        "peak_contact_force_per_ball_N": per_ball.tolist(),
+        "ball_torque_mean_Nm": torque[:-1].mean(axis=0).tolist(),
+        "ball_torque_min_Nm": torque.min(axis=0).tolist(),
+        "groove_contact_lost_deg": [
+            _intervals(inner[:, j] < LOST_FRACTION * f_groove_nom, theta_deg)
+            for j in range(N_BALLS)],
+        "cage_contact_lost_deg": [
+            _intervals(cage[:, j] < LOST_FRACTION * f_cage_nom, theta_deg)
+            for j in range(N_BALLS)],
     }
 
 
@@ -211,7 +279,9 @@ def run_study(
 
     def run(p, e, beta_deg, label):
         t0 = time.perf_counter()
-        rec = record(simulate_fn(p, e, beta_deg * DEG))
+        result = simulate_fn(p, e, beta_deg * DEG)
+        rec = record(result)
+        rec["contact"] = contact_record(result, p)
         n_done[0] += 1
         if progress:
             print(f"  [{n_done[0]:3d}] {label:<58s} {time.perf_counter() - t0:6.1f} s",
@@ -294,6 +364,26 @@ def run_study(
                                        f"{case}, cage {other.value}")),
             }
         sens["cage_support"] = cs
+
+    if plan.contact_comparison:
+        # the same cases at the same angles with the other contact model (the paper's springs
+        # or the clearance model): irregularity, loads, peak contact forces, lift-off
+        other = PaperContact() if params.is_clearance else ClearanceContact()
+        p_other = dataclasses.replace(params, contact=other)
+        cmp: dict = {"models": [params.contact.name, other.name],
+                     "clearance": _clearance_dict(params if params.is_clearance else p_other),
+                     "cases": {}}
+        for case in CASES:
+            per_beta = {}
+            for b in [b for b in plan.betas_deg if b > 0]:
+                key = f"{b:g}"
+                per_beta[key] = {
+                    params.contact.name: strip(out["cases"][case]["betas"][key]),
+                    other.name: strip(run(p_other, errors[case], b,
+                                          f"{case}, beta {b:g} deg, {other.name} contact")),
+                }
+            cmp["cases"][case] = per_beta
+        sens["contact_model"] = cmp
 
     if plan.flatness_decomposition:
         parts = flatness_components(errors["flatness"])

@@ -49,6 +49,14 @@ def test_simulate_writes_summary_and_figure(tmp_path, runs):
         ("[tolerances]\ncage_flat_mm = 0.2\n", "did you mean 'cage_flatness_mm'"),
         ("[tolerances]\ndistribution = \"gauss\"\n", "allowed: uniform, normal"),
         ("[tolerances]\ninner_groove_radius_mm = [1, 2]\n", "a list of 6"),
+        ("[contact]\nmodel = \"hertz\"\n", "[contact] model = 'hertz'; allowed: paper, clearance"),
+        ("[contact]\nradial_clearance_mm = 0.02\n", 'only used with model = "clearance"'),
+        ("[contact]\nmodel = \"clearance\"\nradial_clearance_mm = -0.01\n",
+         "[contact] radial_clearance_mm = -0.01 is out of range; allowed [0, 1) mm"),
+        ("[contact]\nmodel = \"clearance\"\nconformity = 0.98\n",
+         "[contact] conformity = 0.98 is out of range; allowed (1, 1.5)"),
+        ("[contact]\nmodel = \"clearance\"\nwindow_clearence_mm = 0.01\n",
+         "did you mean 'window_clearance_mm'"),
     ],
 )
 def test_bad_config_exits_2_with_one_line(tmp_path, capsys, toml, message):

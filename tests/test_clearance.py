@@ -1,0 +1,173 @@
+"""The clearance contact model (issue 9): one-sided flank and window contacts with play.
+
+Independent truths: the hand statics of one ball (the tangential load per ball T / (6 R)
+resolved on the loaded flanks at the pressure angle), global statics (input torque T and the
+secondary torque T tan(beta/2), eq. 10), the geometry of an oversized groove (a ball that
+cannot reach the inner ring's flank carries no torque), and the paper's model for contrast.
+Quasi-static solutions (one program for the statics, one with the inertial loads); the
+dynamic-versus-quasi-static and gradient checks are slow (see README, "Contact with
+clearance").
+"""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rzeppa_jax as rz
+from rzeppa_jax import cli, metrics, study
+from rzeppa_jax.geometry import E_Z, outer_axis
+from rzeppa_jax.params import MM, ClearanceContact
+
+pytestmark = pytest.mark.xdist_group("clearance")  # one worker compiles each program once
+
+ZERO_PLAY = ClearanceContact(radial_clearance=0.0, window_clearance=0.0)
+STATICS = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4, inertial=False)
+RUNNING = rz.QuasiStaticSettings()  # the default program: shared with `reproduce --quick`
+
+
+def _cache(settings):
+    memo = {}
+
+    def get(contact, errors_key, beta_deg):
+        key = (contact, errors_key, beta_deg)
+        if key not in memo:
+            params = rz.JointParams(contact=contact)
+            memo[key] = rz.quasistatic(params, ERRORS[errors_key](), beta_deg * rz.DEG, settings)
+        return memo[key]
+
+    return get
+
+
+ERRORS = {
+    "ideal": rz.Errors,
+    "flatness": rz.paper_flatness,
+    "groove_inclination": rz.paper_groove_inclination,
+    "outer_radius_+0.3": lambda: rz.Errors(outer_groove_radius=jnp.zeros(6).at[0].set(0.3 * MM)),
+    "inner_radius_-0.3": lambda: rz.Errors(inner_groove_radius=jnp.zeros(6).at[0].set(-0.3 * MM)),
+}
+
+
+@pytest.fixture(scope="session")
+def statics():
+    return _cache(STATICS)
+
+
+@pytest.fixture(scope="session")
+def running():
+    return _cache(RUNNING)
+
+
+def test_flank_forces_match_hand_statics(statics):
+    """Ideal joint, beta = 0, zero play, pure statics: each ball's loaded inner and outer
+    flanks carry F = T / (6 R sin(alpha) cos(gamma)) and its window 2 F sin(alpha) sin(gamma),
+    within 1 % (the issue's tolerance).  Measured 0.5 %: under load the ball rolls up the
+    conforming flanks (the outer ring twists by 150 urad, 7 um at the ball, against a flank
+    radius only 0.4 mm larger than the ball's), so the contact angle moves from alpha, which the
+    hand statics of the rigid geometry leave out."""
+    p = rz.JointParams(contact=ZERO_PLAY)
+    res = statics(ZERO_PLAY, "ideal", 0.0)
+    f_hand = float(p.nominal_flank_load)
+    flank = np.asarray(res.obs.flank_force)  # (n, 6, [inner -, inner +, outer -, outer +])
+    np.testing.assert_allclose(flank[..., 0], f_hand, rtol=1e-2)
+    np.testing.assert_allclose(flank[..., 3], f_hand, rtol=1e-2)
+    # the other flanks open: with zero play they touch, but the load moves the ball away (to
+    # second order at alpha = 45 deg), so they carry nothing measurable
+    assert np.max(flank[..., [1, 2]]) < 1e-3 * f_hand
+    cage_hand = 2 * f_hand * np.sin(p.pressure_angle) * np.sin(p.groove_inclination)
+    np.testing.assert_allclose(-np.asarray(res.obs.ball_cage_force), cage_hand, rtol=1e-2)
+    # each ball carries a sixth of the torque: exact by symmetry (round-off only)
+    np.testing.assert_allclose(np.asarray(res.obs.ball_torque), p.torque / 6, rtol=1e-9)
+
+
+@pytest.mark.parametrize("case", ["ideal", "flatness"])
+def test_global_statics(statics, case):
+    """Default play, beta = 15 deg, pure statics.  The whole joint's moment balance
+    M_inner + M_outer + T_in e_z - T a = 0 holds at every angle (the bearings, the cage's
+    spherical joint and every contact force act through O or between parts, so nothing else
+    enters) within 1e-8 N m, the Newton residual (measured 2e-10 against loads of 50 N m);
+    over the revolution the mean input torque is T (the stored energy returns; measured
+    5e-8 relative, allowed 1e-6) and the mean in-plane bearing moments are T tan(beta/2),
+    eq. 10 (measured 1.6e-6 relative under the flatness error, allowed 1e-5; the paper's
+    model is held to 1e-3 on its dynamic path, tests/test_physics.py)."""
+    c = ClearanceContact()
+    res = statics(c, case, 15.0)
+    p = rz.JointParams(contact=c)
+    t_in = np.asarray(res.obs.input_torque)
+    balance = (np.asarray(res.obs.inner_bearing_moment) + np.asarray(res.obs.outer_bearing_moment)
+               + t_in[:, None] * np.asarray(E_Z) - p.torque * np.asarray(outer_axis(res.beta)))
+    assert np.max(np.linalg.norm(balance, axis=-1)) < 1e-8
+    np.testing.assert_allclose(float(metrics.mean(res.obs.input_torque)), p.torque, rtol=1e-6)
+    inner, outer = metrics.inplane_moments(res)
+    c2 = p.torque * np.tan(7.5 * rz.DEG)
+    np.testing.assert_allclose(float(metrics.mean(inner)), c2, rtol=1e-5)
+    np.testing.assert_allclose(float(metrics.mean(outer)), c2, rtol=1e-5)
+
+
+def test_oversized_groove_carries_no_preload(running):
+    """An outer groove 0.3 mm deeper (its medial radius +0.3 mm: the oversized groove of the
+    issue) or an inner groove 0.3 mm deeper (-0.3 mm) leaves its ball loose: with the paper's
+    springs it is a 0.3 mm interference fit (88 kN, measured); here the peak contact force
+    stays within 1.6 x the ideal joint's (measured 1.48 x: the other five balls share the
+    torque), and the loose ball carries < 1 % of a sixth of the torque over the revolution."""
+    c = ClearanceContact()
+    ideal = running(c, "ideal", 15.0)
+    peak_ideal = float(np.max(study.contact_forces_per_ball(ideal.obs)))
+    for case in ("outer_radius_+0.3", "inner_radius_-0.3"):
+        res = running(c, case, 15.0)
+        per_ball = study.contact_forces_per_ball(res.obs)
+        assert np.max(per_ball) < 1.6 * peak_ideal, (case, np.max(per_ball) / peak_ideal)
+        share = np.abs(np.asarray(res.obs.ball_torque)[:, 0])
+        assert np.max(share) < 0.01 * 50.0 / 6, (case, np.max(share))
+        # ... and the other five carry the whole torque between them
+        others = np.mean(np.sum(np.asarray(res.obs.ball_torque)[:-1, 1:], axis=-1))
+        np.testing.assert_allclose(others, 50.0, rtol=1e-2)
+
+
+@pytest.mark.parametrize("case", ["flatness", "groove_inclination"])
+def test_lift_off_is_smooth(running, case):
+    """Under the paper's flatness and inclination errors balls lose contact with the inner
+    ring (its force below 1 % of the nominal) over parts of the revolution, and they unload
+    continuously: at every sample next to an open interval the force is already below 10 % of
+    that ball's peak (measured <= 8.5 %, at 2.8 deg spacing, from peaks of 0.5-4.8 kN), and
+    no step between neighbouring samples exceeds 15 % of the peak (measured <= 12 %).  A
+    contact law with a jump at onset fails both."""
+    c = ClearanceContact()
+    p = rz.JointParams(contact=c)
+    res = running(c, case, 15.0)
+    g = np.asarray(res.obs.ball_groove_force)
+    closed = g > study.LOST_FRACTION * float(p.nominal_flank_load)
+    n_edges = 0
+    for j in range(6):
+        peak = g[:, j].max()
+        edges = np.flatnonzero(closed[:-1, j] != closed[1:, j])
+        for i in edges:
+            assert max(g[i, j], g[i + 1, j]) < 0.1 * peak, (j, i, g[i : i + 2, j], peak)
+        assert np.max(np.abs(np.diff(g[:, j]))) < 0.15 * peak
+        n_edges += len(edges)
+    assert n_edges >= 4  # measured 12 (flatness), 8 (inclination): lift-off does happen
+    # and the contact record names the same intervals
+    rec = study.contact_record(res, p)
+    assert sum(len(iv) for iv in rec["groove_contact_lost_deg"]) >= 2
+
+
+def test_clearance_from_config_in_summary(tmp_path, running):
+    """`[contact] model = "clearance"` from TOML reaches the model (the summary's peak contact
+    force is the one of the same quasi-static program's run, to round-off) and the summary
+    names the model; the paper's default reports its own peak (spring forces)."""
+    ref = running(ClearanceContact(), "outer_radius_+0.3", 15.0)
+    cfg = tmp_path / "clearance.toml"
+    cfg.write_text('[joint]\narticulation_deg = 15\n[contact]\nmodel = "clearance"\n'
+                   "radial_clearance_mm = 0.02\nwindow_clearance_mm = 0.01\nconformity = 1.04\n"
+                   "[errors]\nouter_groove_radius_mm = [0.3, 0, 0, 0, 0, 0]\n"
+                   '[solver]\nmethod = "quasistatic"\n')
+    out = tmp_path / "run"
+    assert cli.main(["simulate", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["contact_model"] == "clearance"
+    expected = float(np.max(study.contact_forces_per_ball(ref.obs)))
+    assert abs(s["peak_contact_force_N"] / expected - 1) < 1e-9
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["contact"] == {"model": "clearance", "radial_clearance_mm": 0.02,
+                                        "window_clearance_mm": 0.01, "conformity": 1.04}
