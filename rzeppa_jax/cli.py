@@ -214,8 +214,14 @@ def cmd_reproduce(args) -> int:
               "compiles (~1 min) ...", file=sys.stderr)
     t0 = time.perf_counter()
     try:
+        # the contact-model comparison always on the quasi-static path: the clearance model's
+        # time integration needs three settle revolutions and ~3x the steps (README)
+        contact_fn = None
+        if method != "quasistatic":
+            qs_settings = QuasiStaticSettings()
+            contact_fn = lambda p, e, b: simulate(p, e, b, qs_settings)  # noqa: E731
         data = study.run_study(lambda p, e, b: simulate(p, e, b, settings), plan,
-                               params, progress=not args.quiet)
+                               params, progress=not args.quiet, contact_fn=contact_fn)
     except SimulationError as e:
         return _fail(str(e), code=1)
     meta = {

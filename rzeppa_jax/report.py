@@ -324,6 +324,7 @@ def markdown(data: dict, meta: dict) -> str:
                   "Figure: contact_model.png. Peak contact force: the largest normal force "
                   "of any ball on a groove flank (the paper's model: its ball-ball spring, "
                   "eq. 6) or a cage window over the revolution. Contact lost: the force of "
-                  "the inner ring on the ball below 1 % of its nominal.", "",
+                  "the inner ring on the ball below 1 % of its nominal. Solution path: "
+                  f"{data['sensitivity']['contact_model']['method']}.", "",
                   *contact_table(data["sensitivity"]["contact_model"]), ""]
     return "\n".join(lines)

@@ -267,8 +267,13 @@ def run_study(
     plan: StudyPlan = StudyPlan(),
     params: JointParams | None = None,
     progress: bool = True,
+    contact_fn: Simulator | None = None,
+    contact_method: str = "quasistatic",
 ) -> dict:
     """Run the whole study with ``simulate_fn(params, errors, beta_rad) -> SimulationResult``.
+
+    ``contact_fn`` (optional) runs the contact-model comparison, both models (by default the
+    study's own runs serve for the study's model); ``contact_method`` names its path.
 
     Returns {"cases": {case: {"errors": ..., "betas": {beta: record}}}, "paper": PAPER,
     "sensitivity": {...}, "timing": {...}}, engineering units throughout.
@@ -277,9 +282,9 @@ def run_study(
     t_start = time.perf_counter()
     n_done = [0]
 
-    def run(p, e, beta_deg, label):
+    def run(p, e, beta_deg, label, fn=simulate_fn):
         t0 = time.perf_counter()
-        result = simulate_fn(p, e, beta_deg * DEG)
+        result = fn(p, e, beta_deg * DEG)
         rec = record(result)
         rec["contact"] = contact_record(result, p)
         n_done[0] += 1
@@ -368,20 +373,30 @@ def run_study(
     if plan.contact_comparison:
         # the same cases at the same angles with the other contact model (the paper's springs
         # or the clearance model): irregularity, loads, peak contact forces, lift-off
+        # (``contact_fn``, if given, runs both: the full dynamic study compares on the
+        # quasi-static path, see README "Contact with clearance")
         other = PaperContact() if params.is_clearance else ClearanceContact()
         p_other = dataclasses.replace(params, contact=other)
         cmp: dict = {"models": [params.contact.name, other.name],
                      "clearance": _clearance_dict(params if params.is_clearance else p_other),
+                     "method": "same as the study" if contact_fn is None else contact_method,
                      "cases": {}}
         for case in CASES:
             per_beta = {}
             for b in [b for b in plan.betas_deg if b > 0]:
                 key = f"{b:g}"
-                per_beta[key] = {
-                    params.contact.name: strip(out["cases"][case]["betas"][key]),
-                    other.name: strip(run(p_other, errors[case], b,
-                                          f"{case}, beta {b:g} deg, {other.name} contact")),
-                }
+                label = f"{case}, beta {b:g} deg"
+                if contact_fn is None:
+                    this = strip(out["cases"][case]["betas"][key])
+                    that = strip(run(p_other, errors[case], b, f"{label}, {other.name} contact"))
+                else:
+                    this = strip(run(params, errors[case], b,
+                                     f"{label}, {params.contact.name} contact, {contact_method}",
+                                     contact_fn))
+                    that = strip(run(p_other, errors[case], b,
+                                     f"{label}, {other.name} contact, {contact_method}",
+                                     contact_fn))
+                per_beta[key] = {params.contact.name: this, other.name: that}
             cmp["cases"][case] = per_beta
         sens["contact_model"] = cmp
 

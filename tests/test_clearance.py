@@ -11,6 +11,7 @@ clearance").
 
 import json
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -171,3 +172,95 @@ def test_clearance_from_config_in_summary(tmp_path, running):
     run = json.loads((out / "run.json").read_text())
     assert run["config"]["contact"] == {"model": "clearance", "radial_clearance_mm": 0.02,
                                         "window_clearance_mm": 0.01, "conformity": 1.04}
+
+
+@pytest.mark.parametrize("case", ["ideal", "flatness"])
+def test_clearance_eom_matches_autodiff_lagrangian(case):
+    """The clearance model's hand-written equations (Newton for each free ball in the turning
+    inner-ring frame, J_o for the twist, the cage's tilt) equal eq. (9) derived by jax.hessian
+    of L = T - V, at a random state with contacts closed and open and every Coriolis and
+    centripetal term active: two exact derivations, round-off agreement (1e-12, as for the
+    paper's model in tests/test_dynamics.py)."""
+    from rzeppa_jax import clearance
+    from rzeppa_jax.dynamics import accelerations, lagrangian_accelerations, make_model
+
+    p = rz.JointParams(contact=ClearanceContact())
+    model = make_model(p, rz.PAPER_CASES[case](), 15 * rz.DEG)
+    th = 0.7
+    qk, _, _ = clearance.kinematic_reference(model, th)
+    q = qk + jax.random.normal(jax.random.key(0), (clearance.NQ,)) * 2e-4  # ~9 um at the balls
+    qd = jax.random.normal(jax.random.key(1), (clearance.NQ,)) * 0.1
+    t = jnp.asarray(th / p.omega_in)
+    a = jax.jit(accelerations)(model, q, qd, t)
+    ref = jax.jit(lagrangian_accelerations)(model, q, qd, t)
+    np.testing.assert_allclose(a, ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
+    # the state does mix open and closed flanks
+    x = clearance.positions(model, q, t)
+    pen = np.asarray(clearance.flank_penetrations(model, x[0], x[1]))
+    assert np.any(pen > 0) and np.any(pen < 0)
+
+
+@pytest.mark.slow  # ~4 min: a dynamic run of the clearance model over 4 revolutions (run by hand)
+def test_dynamic_matches_quasistatic_under_lift_off(running):
+    """Paper's flatness error, 15 deg, where balls lose and regain contact: the time
+    integration agrees with the quasi-static path on the dominant orders 2, 3 and 4 within 4 %
+    (measured 1.5 %, 0.5 %, 2.6 %) once the start-up transient has died out.  That takes
+    longer than with the paper's springs: the revolution-to-revolution change in order 2 was
+    10 % between the 3rd and 4th revolution, so three settle revolutions, not one (a loaded
+    ball is held across its contact normals only by the flank conformity, undamped in a
+    frictionless model)."""
+    c = ClearanceContact()
+    p = rz.JointParams(contact=c)
+    qs = running(c, "flatness", 15.0)
+    dyn = rz.simulate(p, rz.paper_flatness(), 15 * rz.DEG,
+                      rz.SolverSettings(samples_per_revolution=128, settle_revolutions=3,
+                                        max_steps=80_000))
+    a_d = np.asarray(metrics.order_amplitudes(dyn.irregularity, 128, 6))
+    a_q = np.asarray(metrics.order_amplitudes(qs.irregularity, 128, 6))
+    np.testing.assert_allclose(a_d[2:5], a_q[2:5], rtol=0.04)
+    # smooth lift-off does not break the integrator: no step-size collapse
+    assert int(dyn.num_rejected_steps) < 0.1 * int(dyn.num_steps)
+
+
+@pytest.mark.slow  # ~5 min: compiles the implicit gradient of the clearance model (run by hand)
+def test_implicit_gradient_matches_finite_differences_ideal():
+    """d(mean square irregularity)/d(cage flatness) of the clearance model, by implicit
+    differentiation, at the ideal joint (15 deg, every contact in one state over the whole
+    revolution), against central differences combined by Richardson extrapolation from
+    h = 2e-9 and 1e-9 m: measured plain central differences converge as h^2 (error 1.3e-4
+    at 1e-9, 5.1e-4 at 2e-9 of the largest component) and the extrapolation to ~1e-6;
+    allowed 2e-5.  Also finite (and NaN-free) under the flatness error, where balls lift off
+    (see README, "Contact with clearance", for what finite differences show there)."""
+    import importlib
+
+    from rzeppa_jax.simulate import _prepared
+
+    qs = importlib.import_module("rzeppa_jax.quasistatic")
+    p = rz.JointParams(contact=ClearanceContact())
+    P, E, B, S = _prepared(p, rz.Errors(), 15 * rz.DEG, rz.QuasiStaticSettings())
+
+    def f(h, e_other):
+        e = rz.Errors(cage_flatness=h, inner_groove_radius=e_other.inner_groove_radius,
+                      outer_groove_radius=e_other.outer_groove_radius,
+                      inner_groove_inclination=e_other.inner_groove_inclination,
+                      outer_groove_inclination=e_other.outer_groove_inclination)
+        r, _ = qs.irregularity(P, e, B, S)
+        return metrics.mean_square(r)
+
+    vg = jax.jit(jax.value_and_grad(f))
+    h0 = np.zeros(6)
+    _, g = vg(jnp.asarray(h0), E)
+    g = np.asarray(g)
+
+    def central(i, step):
+        d = np.zeros(6)
+        d[i] = step
+        return (float(vg(jnp.asarray(h0 + d), E)[0]) - float(vg(jnp.asarray(h0 - d), E)[0])) / (
+            2 * step)
+
+    fd = np.array([(4 * central(i, 1e-9) - central(i, 2e-9)) / 3 for i in range(6)])
+    scale = np.max(np.abs(g))
+    assert scale > 0
+    assert np.max(np.abs(fd - g)) < 2e-5 * scale, np.abs(fd - g) / scale
+    _, g_flat = vg(rz.paper_flatness().cage_flatness, E)
+    assert np.all(np.isfinite(np.asarray(g_flat)))

@@ -164,3 +164,34 @@ def test_paper_flatness_pattern_decomposed_obeys_the_gcd_rule(quick_study):
             assert np.max(a[forbidden]) < 1e-9
     a1 = np.asarray(dec["n=1"]["irregularity_pct"]["orders"])
     assert np.argmax(a1[1:]) == 0
+
+
+def test_reproduce_compares_the_contact_models(quick_study):
+    """Issue 9: the paper's cases at 5/10/15 deg with both contact models side by side (the
+    irregularity, bearing loads, peak contact force per ball, where balls lose contact), in
+    results.json, results.md and contact_model.png.  The clearance model's numbers are its
+    own program's (not the paper's copied): under the flatness error its peak contact force
+    differs from the springs' (measured 4.9 kN against 7.6 kN at 15 deg) and some balls lose
+    contact, which two-sided springs never report as an open contact."""
+    data = json.loads((quick_study / "results.json").read_text())
+    cmp = data["sensitivity"]["contact_model"]
+    assert cmp["models"] == ["paper", "clearance"]
+    assert set(cmp["cases"]) == set(study.CASES)
+    for case, per_beta in cmp["cases"].items():
+        assert set(per_beta) == {"5", "10", "15"}
+        for b, by_model in per_beta.items():
+            for m in ("paper", "clearance"):
+                c = by_model[m]["contact"]
+                assert c["model"] == m
+                assert len(c["peak_contact_force_per_ball_N"]) == 6
+                assert c["peak_contact_force_N"] == max(c["peak_contact_force_per_ball_N"])
+                assert len(c["groove_contact_lost_deg"]) == 6
+                assert by_model[m]["irregularity_pct"]["max_abs"] >= 0
+    flat = cmp["cases"]["flatness"]["15"]
+    paper_peak = flat["paper"]["contact"]["peak_contact_force_N"]
+    cl_peak = flat["clearance"]["contact"]["peak_contact_force_N"]
+    assert abs(cl_peak / paper_peak - 1) > 0.1, (cl_peak, paper_peak)
+    assert any(flat["clearance"]["contact"]["groove_contact_lost_deg"])
+    md = (quick_study / "results.md").read_text()
+    assert "## Contact model: the paper's springs against contact with clearance" in md
+    assert "| flatness | 15 | clearance |" in md
