@@ -21,8 +21,10 @@ from .montecarlo import ToleranceSpec as ToleranceSpec
 from .montecarlo import monte_carlo as monte_carlo
 from .params import DEG as DEG
 from .params import MM as MM
+from .params import PaperContact as PaperContact
 from .params import RPM as RPM
 from .params import CageSupport as CageSupport
+from .params import ClearanceContact as ClearanceContact
 from .params import JointParams as JointParams
 from .quasistatic import QuasiStaticSettings as QuasiStaticSettings
 from .quasistatic import equilibrium as equilibrium

@@ -14,9 +14,6 @@ half-ball exactly on its groove's medial circle, so a groove made 0.3 mm too lar
   (eq. 2 inverted, with the local curvatures: ``JointParams.k_flank``);
 * the two plane faces of its cage window, one-sided, at +-window_clearance / 2 from the
   window's mid-plane (which carries the flatness error h_j as before);
-* the Hertz law is faded in over the first 100 nm of penetration (``onset_width``; forces
-  below 2.6 N, 1 % of the nominal flank load), so that the contact stiffness is C1 and a
-  ball that lifts off leaves the irregularity and its gradient continuous;
 * a documented, tiny regularising spring to each of its two medial circles (see
   ``ClearanceContact``), so that a fully unloaded ball has a defined position.
 Damping: Hunt-Crossley form c(delta) = c_nom delta / delta_nom on every contact, equal to the
@@ -40,7 +37,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .contact import fade, one_sided_energy, one_sided_force
+from .contact import one_sided_energy, one_sided_force
 from .errors import N_BALLS
 from .geometry import Grooves, cage_normal, grooves, kinematic_u_derivatives, rot_y, rot_z
 
@@ -186,9 +183,8 @@ def _stiffnesses(p):
 def potential(model, c_in, c_out, c_w, m):
     """Hertz energy of the 24 flank and 12 window contacts plus the regularising springs [J]."""
     p = model.params
-    w = p.contact.onset_width
-    v_flank = jnp.sum(one_sided_energy(_stiffnesses(p), flank_penetrations(model, c_in, c_out), w))
-    v_window = jnp.sum(one_sided_energy(p.k_ball_cage, window_penetrations(model, c_w, m), w))
+    v_flank = jnp.sum(one_sided_energy(_stiffnesses(p), flank_penetrations(model, c_in, c_out)))
+    v_window = jnp.sum(one_sided_energy(p.k_ball_cage, window_penetrations(model, c_w, m)))
     k_reg = p.contact.regularising_stiffness
     v_reg = 0.5 * k_reg * (
         jnp.sum(_circle_offset(model.inner, c_in) ** 2)
@@ -214,15 +210,13 @@ def _rates(model, x, v):
 
 
 def _damping_coefficients(model, df, dw):
-    """Hunt-Crossley coefficients c_nom max(delta, 0) / delta_nom (flanks, windows), faded in
-    like the elastic force (``contact.one_sided_energy``)."""
+    """Hunt-Crossley coefficients c_nom max(delta, 0) / delta_nom (flanks, windows)."""
     p = model.params
-    w = p.contact.onset_width
     c_f = jnp.stack([p.flank_damping_nominal(INNER)] * 2 + [p.flank_damping_nominal(OUTER)] * 2)
     d_f, d_w = _nominal_deflections(p)
     return (
-        c_f * jnp.maximum(df, 0.0) * fade(df, w) / d_f,
-        p.window_damping_nominal * jnp.maximum(dw, 0.0) * fade(dw, w) / d_w,
+        c_f * jnp.maximum(df, 0.0) / d_f,
+        p.window_damping_nominal * jnp.maximum(dw, 0.0) / d_w,
     )
 
 
@@ -248,9 +242,8 @@ def contact_forces(model, x, v, inertial=True):
     damper if ``inertial``, i.e. in a dynamic state; elastic only for pure statics)."""
     p = model.params
     df, dfd, dw, dwd = _rates(model, x, v)
-    w = p.contact.onset_width
-    f_f = one_sided_force(_stiffnesses(p), df, w)
-    f_w = one_sided_force(p.k_ball_cage, dw, w)
+    f_f = one_sided_force(_stiffnesses(p), df)
+    f_w = one_sided_force(p.k_ball_cage, dw)
     if inertial:
         c_f, c_w = _damping_coefficients(model, df, dw)
         f_f, f_w = f_f + c_f * dfd, f_w + c_w * dwd

@@ -312,7 +312,7 @@ def _contact(body: dict):
     if model == "paper":
         extra = sorted(k for k in body if k != "model")
         if extra:
-            raise ConfigError(f"[contact] {', '.join(extra)}: only used with model = "
+            raise ConfigError(f"[contact] {', '.join(extra)}: allowed only with model = "
                               '"clearance" (the paper\'s springs have no clearance)')
         return PaperContact(), resolved
     kw = {}

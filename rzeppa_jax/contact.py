@@ -42,40 +42,18 @@ def length_rate(d, d_dot):
     return jnp.sum(d * d_dot, axis=-1) / jnp.sqrt(jnp.sum(d * d, axis=-1) + RATE_EPS**2)
 
 
-def _smoothstep(x):
-    """C3 smoothstep on [0, 1] (0 -> 1 with zero 1st-3rd derivatives at both ends)."""
-    return x**4 * (35.0 - 84.0 * x + 70.0 * x**2 - 20.0 * x**3)
+def one_sided_energy(k, delta):
+    """V = (2/5) k max(delta, 0)^(5/2): a one-sided Hertz contact on penetration ``delta``.
 
-
-def _smoothstep_slope(x):
-    return 140.0 * x**3 * (1.0 - x) ** 3
-
-
-def one_sided_energy(k, delta, width):
-    """V = (2/5) k max(delta, 0)^(5/2), faded in over the first ``width`` of penetration.
-
-    The plain one-sided Hertz law is only C1 in its force: its stiffness 1.5 k delta^(1/2) has
-    an infinite slope at onset, so a ball that lifts off gives the irregularity (a derivative
-    of the equilibrium) a square-root cusp in the input angle and in every error, and finite
-    differences of any metric stop converging near such an event.  The fade S(delta / width)
-    (a C3 smoothstep) makes the energy C3, the stiffness C1; above ``width`` it is exactly
-    Hertz.  The double-``where`` mask keeps every derivative finite where the contact is open.
-    """
+    C2 at onset (force k delta^(3/2) and stiffness 1.5 k delta^(1/2) both vanish there), with
+    the double-``where`` mask so that no derivative is NaN where the contact is open."""
     pos = delta > 0.0
     safe = jnp.where(pos, delta, 1.0)
-    x = jnp.clip(safe / width, 0.0, 1.0)
-    return jnp.where(pos, 0.4 * k * safe**2.5 * _smoothstep(x), 0.0)
+    return jnp.where(pos, 0.4 * k * safe**2.5, 0.0)
 
 
-def one_sided_force(k, delta, width):
-    """F = dV/d delta of ``one_sided_energy``: k delta^(3/2) above ``width``."""
+def one_sided_force(k, delta):
+    """F = k max(delta, 0)^(3/2)."""
     pos = delta > 0.0
     safe = jnp.where(pos, delta, 1.0)
-    x = jnp.clip(safe / width, 0.0, 1.0)
-    f = k * safe**1.5 * _smoothstep(x) + 0.4 * k * safe**2.5 * _smoothstep_slope(x) / width
-    return jnp.where(pos, f, 0.0)
-
-
-def fade(delta, width):
-    """S(max(delta, 0) / width): 0 where open, 1 beyond ``width`` (C3)."""
-    return _smoothstep(jnp.clip(delta / width, 0.0, 1.0))
+    return jnp.where(pos, k * safe**1.5, 0.0)

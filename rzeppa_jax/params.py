@@ -69,18 +69,12 @@ class ClearanceContact(eqx.Module):
         cage) would otherwise float freely in its play (singular statics): 1e3 N/m is 1e-5 of
         a loaded flank's stiffness (~1e8 N/m) and gives at most 0.3 N for a ball 0.3 mm off
         its circles.
-    onset_width: the Hertz law is faded in over this much penetration [m] (a C3 smoothstep,
-        ``contact.one_sided_energy``): the one-sided law's stiffness then has no infinite
-        slope at onset, so lift-off leaves the irregularity's gradient continuous and finite
-        differences converge.  100 nm changes only forces below k (100 nm)^1.5 = 2.6 N
-        (1 % of the nominal flank load); loaded flanks deflect ~2 um.
     """
 
     radial_clearance: float = 20e-6
     window_clearance: float = 10e-6
     conformity: float = 1.04
     regularising_stiffness: float = 1e3
-    onset_width: float = 100e-9
     name = "clearance"
 
     def __check_init__(self):
@@ -89,7 +83,6 @@ class ClearanceContact(eqx.Module):
             "window_clearance": (0.0, 1e-3, "mm", 1e3, "[0, 1) mm"),
             "conformity": (1.0, 1.5, "", 1.0, "(1, 1.5)"),
             "regularising_stiffness": (0.0, 1e8, "N/m", 1.0, "(0, 1e8) N/m"),
-            "onset_width": (0.0, 1e-5, "um", 1e6, "(0, 10) um"),
         }
         for name, (lo, hi, unit, fac, allowed) in checks.items():
             v = _concrete(getattr(self, name))

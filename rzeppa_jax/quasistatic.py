@@ -196,18 +196,14 @@ def _sweep(model: Model, settings: QuasiStaticSettings):
         def step(carry, th):
             z, v, th_prev = carry
             guess = z + v * (th - th_prev)
-            z1, r1, n1 = _solve(model, th, guess, settings, _newton(settings, model))
             if model.params.is_clearance:
                 # a contact that opens or closes between two angles (lift-off) can throw plain
-                # Newton off: then the trust region from the predictor, and Newton again
-                # (under vmap both run for every chain; their cost is small beside compile)
-                zt, _, nt = _solve(model, th, guess, settings, _trust_region(settings),
-                                   4 * settings.max_steps)
-                z2, r2, n2 = _solve(model, th, zt, settings, _newton(settings, model))
-                ok = r1 == optx.RESULTS.successful
-                z1 = jnp.where(ok, z1, z2)
-                r1 = optx.RESULTS.where(ok, r1, r2)
-                n1 = n1 + jnp.where(ok, 0, nt + n2)
+                # Newton off; the trust region from the predictor costs 2-5 steps more
+                guess, _, n0 = _solve(model, th, guess, settings,
+                                      _trust_region(settings, model), 4 * settings.max_steps)
+            z1, r1, n1 = _solve(model, th, guess, settings, _newton(settings, model))
+            if model.params.is_clearance:
+                n1 = n1 + n0
             v1 = path_derivative(model, z1, th, inertial)
             return (z1, v1, th), (z1, v1, r1, n1)
 

@@ -50,7 +50,7 @@ def test_simulate_writes_summary_and_figure(tmp_path, runs):
         ("[tolerances]\ndistribution = \"gauss\"\n", "allowed: uniform, normal"),
         ("[tolerances]\ninner_groove_radius_mm = [1, 2]\n", "a list of 6"),
         ("[contact]\nmodel = \"hertz\"\n", "[contact] model = 'hertz'; allowed: paper, clearance"),
-        ("[contact]\nradial_clearance_mm = 0.02\n", 'only used with model = "clearance"'),
+        ("[contact]\nradial_clearance_mm = 0.02\n", 'allowed only with model = "clearance"'),
         ("[contact]\nmodel = \"clearance\"\nradial_clearance_mm = -0.01\n",
          "[contact] radial_clearance_mm = -0.01 is out of range; allowed [0, 1) mm"),
         ("[contact]\nmodel = \"clearance\"\nconformity = 0.98\n",

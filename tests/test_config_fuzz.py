@@ -75,6 +75,7 @@ def configs(draw):
 @example(raw={"tolerances": {"distribution": {"a": 1}}})
 @example(raw={"allocation": {"fields": [["cage_flatness_mm"]]}})
 @example(raw={"solver": {"samples_per_revolution": 0}})
+@example(raw={"contact": {"conformity": 0.0}})  # a clearance key without the clearance model
 def test_loader_rejects_bad_configs_with_one_line_naming_the_key(raw, tmp_path_factory):
     path = Path(tmp_path_factory.mktemp("cfg")) / "study.toml"
     path.write_text(_toml(raw))

@@ -127,6 +127,7 @@ def _png_size(path):
     return struct.unpack(">II", head[16:24])
 
 
+@pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
 def test_reproduce_quick_writes_every_file(quick_study):
     data = json.loads((quick_study / "results.json").read_text())
     files = report.expected_files(data)
@@ -148,6 +149,7 @@ def test_reproduce_quick_writes_every_file(quick_study):
     assert "Discussion (generated from the numbers)" in md
 
 
+@pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
 def test_paper_flatness_pattern_decomposed_obeys_the_gcd_rule(quick_study):
     """Each circumferential part of the paper's pattern alone, at its full size (0.04-0.11 mm),
     excites only multiples of gcd(n, 6) (others below 1e-9, measured < 1e-15), n = 1 with
@@ -166,6 +168,7 @@ def test_paper_flatness_pattern_decomposed_obeys_the_gcd_rule(quick_study):
     assert np.argmax(a1[1:]) == 0
 
 
+@pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
 def test_reproduce_compares_the_contact_models(quick_study):
     """Issue 9: the paper's cases at 5/10/15 deg with both contact models side by side (the
     irregularity, bearing loads, peak contact force per ball, where balls lose contact), in
