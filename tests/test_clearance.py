@@ -227,9 +227,10 @@ def test_implicit_gradient_matches_finite_differences_ideal():
     """d(mean square irregularity)/d(cage flatness) of the clearance model, by implicit
     differentiation, at the ideal joint (15 deg, every contact in one state over the whole
     revolution), against central differences combined by Richardson extrapolation from
-    h = 2e-9 and 1e-9 m: measured plain central differences converge as h^2 (error 1.3e-4
-    at 1e-9, 5.1e-4 at 2e-9 of the largest component) and the extrapolation to ~1e-6;
-    allowed 2e-5.  Also finite (and NaN-free) under the flatness error, where balls lift off
+    h = 2e-9 and 1e-9 m.  Plain central differences converge as h^2 here (measured on a
+    variant of the contact law faded in over 100 nm, since reverted: 1.3e-4 at 1e-9, 5.1e-4
+    at 2e-9 of the largest component, ~1e-6 after the extrapolation); allowed 2e-5, which the
+    law as it stands passes (run by hand at this stop).  Also finite (and NaN-free) under the flatness error, where balls lift off
     (see README, "Contact with clearance", for what finite differences show there)."""
     import importlib
 
