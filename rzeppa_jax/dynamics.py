@@ -338,12 +338,6 @@ def observe(model: Model, q, qd, t, inertial: bool = True) -> Observables:
     # half-ball on ring: -(groove force on half-ball) = F_springs - m a
     load_in = f_in - mh * a_in
     load_out = f_out - mh * a_out
-    mom_in = jnp.sum(jnp.cross(x_in, load_in), axis=0)
-    mom_out = jnp.sum(jnp.cross(x_out, load_out), axis=0)
-    axis = outer_axis(model.beta)
-    input_torque = -mom_in @ E_Z
-    inner_moment = -(mom_in - (mom_in @ E_Z) * E_Z)
-    outer_moment = -(mom_out - (mom_out @ axis) * axis)
 
     # cage force on each ball, along m: -(dV/ds + c s_dot)
     d, s = deflections(model, *x)
@@ -351,44 +345,20 @@ def observe(model: Model, q, qd, t, inertial: bool = True) -> Observables:
     f_cage = -(jax.grad(lambda s_: jnp.sum(hertz_energy_scalar(p.k_ball_cage, s_)))(s)
                + (p.damping_ball_cage * rate_bc if inertial else 0.0))
     f_bb = jnp.sqrt(jnp.sum((f_out) ** 2, axis=-1))
-    omega_out = p.omega_in + qd[TWIST]
-    return Observables(
-        omega_out=omega_out,
-        twist=q[TWIST],
-        input_torque=input_torque,
-        inner_bearing_force=-jnp.sum(load_in, axis=0),
-        inner_bearing_moment=inner_moment,
-        outer_bearing_force=-jnp.sum(load_out, axis=0),
-        outer_bearing_moment=outer_moment,
-        cage_reaction=jnp.sum(f_cage) * m,  # spherical joint balances the balls' push on it
-        ball_groove_force=f_bb,
-        ball_cage_force=f_cage,
-        cage_normal=m,
-        input_power=input_torque * p.omega_in,
-        output_power=p.torque * omega_out,
-        dissipation=dissipation_power(model, x, v) if inertial else jnp.zeros(()),
-        energy=kinetic_energy(model, q, qd, t) + potential(model, *x),
-        ball_torque=-(x_in[:, 0] * load_in[:, 1] - x_in[:, 1] * load_in[:, 0]),
-    )
+    return _assemble(model, q, qd, t, inertial, x, v, (x_in, x_out), (load_in, load_out), m,
+                     f_cage, f_bb)
 
 
-def _observe_clearance(model: Model, q, qd, t, inertial: bool) -> Observables:
-    """``observe`` for the clearance model: every contact force acts through a ball centre,
-    and the balls are free bodies, so the rings feel the contact forces alone."""
+def _assemble(model: Model, q, qd, t, inertial, x, v, arms, loads, m, f_cage, f_groove,
+              flank=None) -> Observables:
+    """Observables from the loads of the balls on the inner and outer rings (``loads``, in G,
+    acting at the points ``arms``), shared by both contact models."""
     p = model.params
-    x, v = velocities(model, q, qd, t)
-    if inertial:
-        f = cartesian_forces(model, x, v)
-    else:
-        f = jax.tree.map(jnp.negative, jax.grad(lambda x_: potential(model, *x_))(x))
-    load_in, load_out, c_w = _cl.ring_loads(model, x, f, t, q)
-    m = x[3]
-    mom_in = jnp.sum(jnp.cross(c_w, load_in), axis=0)
-    mom_out = jnp.sum(jnp.cross(c_w, load_out), axis=0)
+    (arm, arm_out), (load_in, load_out) = arms, loads
+    mom_in = jnp.sum(jnp.cross(arm, load_in), axis=0)
+    mom_out = jnp.sum(jnp.cross(arm_out, load_out), axis=0)
     axis = outer_axis(model.beta)
     input_torque = -mom_in @ E_Z
-    flank, _ = _cl.contact_forces(model, x, v, inertial)
-    f_cage = f[2] @ m  # force of the cage on each ball along m (its window faces only)
     omega_out = p.omega_in + qd[TWIST]
     return Observables(
         omega_out=omega_out,
@@ -398,14 +368,31 @@ def _observe_clearance(model: Model, q, qd, t, inertial: bool) -> Observables:
         inner_bearing_moment=-(mom_in - (mom_in @ E_Z) * E_Z),
         outer_bearing_force=-jnp.sum(load_out, axis=0),
         outer_bearing_moment=-(mom_out - (mom_out @ axis) * axis),
-        cage_reaction=jnp.sum(f_cage) * m,
-        ball_groove_force=jnp.sqrt(jnp.sum(f[0] ** 2, axis=-1)),
+        cage_reaction=jnp.sum(f_cage) * m,  # spherical joint balances the balls' push on it
+        ball_groove_force=f_groove,
         ball_cage_force=f_cage,
         cage_normal=m,
         input_power=input_torque * p.omega_in,
         output_power=p.torque * omega_out,
         dissipation=dissipation_power(model, x, v) if inertial else jnp.zeros(()),
         energy=kinetic_energy(model, q, qd, t) + potential(model, *x),
-        ball_torque=-(c_w[:, 0] * load_in[:, 1] - c_w[:, 1] * load_in[:, 0]),
+        ball_torque=-(arm[:, 0] * load_in[:, 1] - arm[:, 1] * load_in[:, 0]),
         flank_force=flank,
     )
+
+
+def _observe_clearance(model: Model, q, qd, t, inertial: bool) -> Observables:
+    """``observe`` for the clearance model: every contact force acts through a ball centre,
+    and the balls are free bodies, so the rings feel the contact forces alone."""
+    x, v = velocities(model, q, qd, t)
+    if inertial:
+        f = cartesian_forces(model, x, v)
+    else:
+        f = jax.tree.map(jnp.negative, jax.grad(lambda x_: potential(model, *x_))(x))
+    load_in, load_out, c_w = _cl.ring_loads(model, x, f, t, q)
+    m = x[3]
+    flank, _ = _cl.contact_forces(model, x, v, inertial)
+    f_cage = f[2] @ m  # force of the cage on each ball along m (its window faces only)
+    f_groove = jnp.sqrt(jnp.sum(f[0] ** 2, axis=-1))  # of the inner ring on the ball
+    return _assemble(model, q, qd, t, inertial, x, v, (c_w, c_w), (load_in, load_out), m,
+                     f_cage, f_groove, flank)
