@@ -223,7 +223,7 @@ def test_dynamic_matches_quasistatic_under_lift_off(running):
 
 
 @pytest.mark.slow  # ~5 min: compiles the implicit gradient of the clearance model (run by hand)
-def test_implicit_gradient_matches_finite_differences_ideal():
+def test_implicit_gradient_matches_finite_differences():
     """d(mean square irregularity)/d(cage flatness) of the clearance model, by implicit
     differentiation, at the ideal joint (15 deg, every contact in one state over the whole
     revolution), against central differences combined by Richardson extrapolation from
@@ -263,5 +263,18 @@ def test_implicit_gradient_matches_finite_differences_ideal():
     scale = np.max(np.abs(g))
     assert scale > 0
     assert np.max(np.abs(fd - g)) < 2e-5 * scale, np.abs(fd - g) / scale
-    _, g_flat = vg(rz.paper_flatness().cage_flatness, E)
-    assert np.all(np.isfinite(np.asarray(g_flat)))
+    # under lift-off (the paper's flatness error): one sampled angle sits within nanometres
+    # of a contact onset, where the irregularity is ~1e5 x more sensitive than elsewhere and
+    # curves sharply (per-angle JVP against central differences: 0.14 % off at h = 1e-9,
+    # 2.3 % at 4e-9, i.e. ~h^2 on a nm scale), so the steps are halved again: Richardson from
+    # h = 1e-9 and 5e-10 (noise ~1e-14 relative / h: far below): measured 2.1e-5 of the
+    # largest entry (four entries below 2e-6); allowed 1e-4
+    h0 = np.asarray(rz.paper_flatness().cage_flatness)
+    _, g_flat = vg(jnp.asarray(h0), E)
+    g_flat = np.asarray(g_flat)
+    assert np.all(np.isfinite(g_flat))
+    fd = np.array([(4 * central(i, 5e-10) - central(i, 1e-9)) / 3 for i in range(6)])
+    scale = np.max(np.abs(g_flat))
+    err = np.abs(fd - g_flat) / scale
+    print("lift-off state: |FD - gradient| / largest =", err)
+    assert np.max(err) < 1e-4, err
