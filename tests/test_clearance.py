@@ -230,8 +230,8 @@ def test_implicit_gradient_matches_finite_differences():
     h = 2e-9 and 1e-9 m.  Plain central differences converge as h^2 here (measured on a
     variant of the contact law faded in over 100 nm, since reverted: 1.3e-4 at 1e-9, 5.1e-4
     at 2e-9 of the largest component, ~1e-6 after the extrapolation); allowed 2e-5, which the
-    law as it stands passes (run by hand at this stop).  Also finite (and NaN-free) under the flatness error, where balls lift off
-    (see README, "Contact with clearance", for what finite differences show there)."""
+    law as it stands passes (run by hand at this stop).  And under the paper's flatness error,
+    where balls lift off (below)."""
     import importlib
 
     from rzeppa_jax.simulate import _prepared
