@@ -126,10 +126,6 @@ def _static_forces(model: Model, q, t):
     return gen.at[TWIST].add(-model.params.torque)
 
 
-def _initial_guess(model: Model, theta):
-    return start_guess(model, theta)
-
-
 def _solve(model: Model, theta, guess, settings: QuasiStaticSettings, solver, max_steps=None):
     sol = optx.root_find(
         lambda z, th: residual(z, th, model, settings.inertial),
@@ -168,7 +164,7 @@ def _solve_one(model: Model, theta, settings: QuasiStaticSettings):
     # conformity holds them across their contact normals: the trust region needs 40-70 steps
     # there (measured at 15 deg), against 10-25 for the paper's springs
     steps = settings.max_steps * (4 if model.params.is_clearance else 1)
-    z, _, n1 = _solve(model, theta, _initial_guess(model, theta), settings,
+    z, _, n1 = _solve(model, theta, start_guess(model, theta), settings,
                       _trust_region(settings, model), steps)
     # the trust region only has to bring Newton into its basin: the result is Newton's (a
     # trust region that stalls short of its own step test but leaves Newton converging has
