@@ -31,9 +31,12 @@ from .geometry import (
     E_Z,
     Grooves,
     cage_normal,
+    grooves,
     inner_grooves,
+    kinematic_u,
     outer_axis,
     outer_grooves,
+    pitch_frames,
     rot_y,
     rot_z,
 )
@@ -107,6 +110,77 @@ def deflections(model: Model, x_in, x_out, m):
     return d, s
 
 
+def _point_offset(radius0, incl0, d_radius, d_incl, u_k, du):
+    """P(u_k + du) - P0(u_k) for the six medial circles of one ring (ring frame), where P has
+    radius radius0 + d_radius and inclination incl0 + d_incl and P0 is the nominal circle.
+    Written in differences (half-angle sines), so its round-off is relative to the offset
+    (micrometres), not to the point (centimetres)."""
+    e_r, e_t = pitch_frames()
+    e_tr = jnp.cross(e_t, e_r)
+    e_zr = jnp.cross(jnp.broadcast_to(E_Z, e_r.shape), e_r)
+    g = incl0 + d_incl
+    half = jnp.sin(0.5 * d_incl)
+    db = (-2.0 * jnp.sin(incl0 + 0.5 * d_incl) * half)[:, None] * e_tr + (
+        2.0 * jnp.cos(incl0 + 0.5 * d_incl) * half)[:, None] * e_zr  # b - b0
+    b = jnp.cos(g)[:, None] * e_tr + jnp.sin(g)[:, None] * e_zr
+    u = u_k + du
+    mid, sh = u_k + 0.5 * du, jnp.sin(0.5 * du)
+    unit = jnp.cos(u)[:, None] * e_r + jnp.sin(u)[:, None] * b
+    d_unit = ((-2.0 * jnp.sin(mid) * sh)[:, None] * e_r + (2.0 * jnp.cos(mid) * sh)[:, None] * b
+              + jnp.sin(u_k)[:, None] * db)
+    return d_radius[:, None] * unit + radius0 * d_unit
+
+
+def accurate_deflections(model: Model, dq, t, u_k=None):
+    """Ball-ball separations d_j and ball-cage deflections s_j (as ``deflections``) from the
+    deviation dq of the coordinates from the ideal rigid kinematics at theta = omega t.
+
+    The same functions in exact arithmetic, but without cancellation: d = x_out - x_in is
+    micrometres between centimetre positions, so computed from positions it carries round-off
+    of ~1e-17 m (2e-12 of the Hertz deflection), which the kN spring forces turn into noise of
+    the irregularity (~3e-14) that no finite difference can see through.  Here both are sums
+    of small offsets from the ideal ball centre c_k, at which (nominal geometry, exact
+    arithmetic) the inner and outer medial circles meet on the bisector plane, so those two
+    identities are used exactly instead of being recomputed with round-off.
+    ``u_k``: the ideal kinematics' (u_in, u_out) at theta, if the caller has them."""
+    p, e = model.params, model.errors
+    theta = p.omega_in * t
+    u_in_k, u_out_k = kinematic_u(p, model.beta, theta) if u_k is None else u_k
+    r_in = rot_z(theta)
+    r_out = rot_y(model.beta) @ r_in
+    off_in = _point_offset(p.groove_radius, p.groove_inclination, e.inner_groove_radius,
+                           e.inner_groove_inclination, u_in_k, dq[U_IN])
+    off_out = _point_offset(p.groove_radius, -p.groove_inclination, e.outer_groove_radius,
+                            e.outer_groove_inclination, u_out_k, dq[U_OUT])
+    pt_out = model.outer.point(u_out_k + dq[U_OUT])
+    phi = dq[TWIST]
+    c1, s1 = -2.0 * jnp.sin(0.5 * phi) ** 2, jnp.sin(phi)  # R_z(phi) - I
+    twist_off = jnp.stack([c1 * pt_out[:, 0] - s1 * pt_out[:, 1],
+                           s1 * pt_out[:, 0] + c1 * pt_out[:, 1], jnp.zeros(6)], -1)
+    dx_in = off_in @ r_in.T
+    d = (twist_off + off_out) @ r_out.T - dx_in
+    # cage normal m = R_y(beta/2) R_y(t1) R_x(t0) e_z; m - m_k in differences
+    t0_, t1_ = dq[CAGE][0], dq[CAGE][1]
+    cm1 = lambda a: -2.0 * jnp.sin(0.5 * a) ** 2  # noqa: E731  cos a - 1
+    dm_local = jnp.stack([jnp.sin(t1_) * jnp.cos(t0_), -jnp.sin(t0_),
+                          cm1(t1_) * jnp.cos(t0_) + cm1(t0_)])
+    dm = rot_y(0.5 * model.beta) @ dm_local
+    m = cage_normal(model.beta, dq[CAGE])
+    c_k = grooves(p.groove_radius + jnp.zeros(6), p.groove_inclination + jnp.zeros(6)).point(
+        u_in_k) @ r_in.T
+    s = c_k @ dm + dx_in @ m - e.cage_flatness
+    return d, s
+
+
+def spring_forces(model: Model, x_in, m, d, s):
+    """Hertz forces on (inner half-balls, outer half-balls, cage normal m) for separations d and
+    ball-cage deflections s: minus the gradient of ``potential`` with respect to positions."""
+    p = model.params
+    g_d = jax.grad(lambda d_: jnp.sum(hertz_energy_vec(p.k_ball_ball, d_)))(d)
+    g_s = jax.grad(lambda s_: jnp.sum(hertz_energy_scalar(p.k_ball_cage, s_)))(s)
+    return g_d - g_s[:, None] * m, -g_d, -(g_s @ x_in)
+
+
 def potential(model: Model, x_in, x_out, *m):
     """Hertz potential energy of the 12 springs, V = (2/5) k |x|^(5/2) (eqs 6-7) [J]."""
     if model.params.is_clearance:
@@ -142,11 +216,32 @@ def dissipation_power(model: Model, x, v):
     return 2.0 * rayleigh(model, x, v)
 
 
-def cartesian_forces(model: Model, x, v):
-    """Spring + damper forces on (inner half-balls, outer half-balls, cage normal m)."""
-    f_el = jax.grad(lambda x_: potential(model, *x_))(x)
+def cartesian_forces(model: Model, x, v, defl=None):
+    """Spring + damper forces on (inner half-balls, outer half-balls, cage normal m).
+
+    ``defl``: the paper model's (d, s) from ``accurate_deflections``; the springs are then
+    evaluated there rather than at differences of the positions ``x``."""
+    if defl is None:
+        f_el = jax.tree.map(jnp.negative, jax.grad(lambda x_: potential(model, *x_))(x))
+    else:
+        f_el = spring_forces(model, x[0], x[2], *defl)
     f_damp = jax.grad(lambda v_: rayleigh(model, x, v_))(v)
-    return jax.tree.map(lambda a, b: -(a + b), f_el, f_damp)
+    return jax.tree.map(lambda a, b: a - b, f_el, f_damp)
+
+
+def deviation(model: Model, q, t):
+    """q - q_kin(theta = omega t): the coordinates' deviation from the ideal kinematics."""
+    u_in, u_out = kinematic_u(model.params, model.beta, model.params.omega_in * t)
+    return q - jnp.concatenate([jnp.zeros(3), u_in, u_out])
+
+
+def paper_deflections(model: Model, q, t, dq=None, qk=None):
+    """``accurate_deflections`` at q, from dq = q - q_kin when the caller has it (the state of
+    the integration is that deviation; recomputing it from q would bring back q's round-off),
+    and from the kinematic reference q_kin when the caller has computed it."""
+    if dq is None:
+        return accurate_deflections(model, deviation(model, q, t), t)
+    return accurate_deflections(model, dq, t, None if qk is None else (qk[U_IN], qk[U_OUT]))
 
 
 def kinetic_energy(model: Model, q, qd, t):
@@ -164,12 +259,14 @@ def kinetic_energy(model: Model, q, qd, t):
 
 
 # ----------------------------------------------------------------------------- forces
-def generalized_forces(model: Model, q, qd, t):
+def generalized_forces(model: Model, q, qd, t, dq=None, qk=None):
     """Q = J^T F of springs and dampers, plus the resisting torque -T on the twist.
 
+    ``dq``, ``qk``: q - q_kin and q_kin, if the caller has them (see ``paper_deflections``).
     Returns (Q, positions, velocities, Cartesian forces) so callers reuse them."""
     (x, v) = velocities(model, q, qd, t)
-    f = cartesian_forces(model, x, v)
+    defl = None if model.params.is_clearance else paper_deflections(model, q, t, dq, qk)
+    f = cartesian_forces(model, x, v, defl)
     _, vjp = jax.vjp(lambda q_: positions(model, q_, t), q)
     (gen,) = vjp(f)
     return gen.at[TWIST].add(-model.params.torque), x, v, f
@@ -187,12 +284,12 @@ def _cage_mass_bias(model: Model, c, cd):
     return i_d * jac.T @ jac, i_d * jac.T @ m_ddot
 
 
-def accelerations(model: Model, q, qd, t):
+def accelerations(model: Model, q, qd, t, dq=None, qk=None):
     """q_ddot from the hand-structured equations of motion M(q) q_ddot = Q - b(q, q_dot)."""
-    return _accelerations(model, q, qd, t)[0]
+    return _accelerations(model, q, qd, t, dq, qk)[0]
 
 
-def accelerations_and_powers(model: Model, q, qd, t):
+def accelerations_and_powers(model: Model, q, qd, t, dq=None, qk=None):
     """q_ddot and the power flows (input, output, dissipated) [W] at one instant.
 
     Input power is omega_in times the driving torque, computed from the groove reactions on
@@ -200,7 +297,7 @@ def accelerations_and_powers(model: Model, q, qd, t):
     dE/dt = P_in - P_out - P_diss is then an independent check of the equations of motion.
     """
     p = model.params
-    qdd, x, v, f = _accelerations(model, q, qd, t)
+    qdd, x, v, f = _accelerations(model, q, qd, t, dq, qk)
     omega = p.omega_in
     if p.is_clearance:
         # f[0]: force of the inner ring on each ball (inner-ring frame), through its centre
@@ -225,11 +322,11 @@ def accelerations_and_powers(model: Model, q, qd, t):
     return qdd, p_in, p_out, dissipation_power(model, x, v)
 
 
-def _accelerations(model: Model, q, qd, t):
+def _accelerations(model: Model, q, qd, t, dq=None, qk=None):
     p = model.params
     mh = p.half_ball_mass
     omega = p.omega_in
-    gen, x, v, f = generalized_forces(model, q, qd, t)
+    gen, x, v, f = generalized_forces(model, q, qd, t, dq, qk)
     if p.is_clearance:
         qdd = _cl.accelerations(
             model, q, qd, gen, p.cage_support is CageSupport.FREE, _cage_mass_bias
@@ -326,13 +423,14 @@ def observe(model: Model, q, qd, t, inertial: bool = True) -> Observables:
         return _observe_clearance(model, q, qd, t, inertial)
     mh = p.half_ball_mass
     x, v = velocities(model, q, qd, t)
+    defl = paper_deflections(model, q, t)
     if inertial:
         qdd = accelerations(model, q, qd, t)
         a_in, a_out, _ = world_accelerations(model, q, qd, qdd, t)
-        f_in, f_out, _ = cartesian_forces(model, x, v)
+        f_in, f_out, _ = cartesian_forces(model, x, v, defl)
     else:
         a_in = a_out = jnp.zeros_like(x[0])
-        f_in, f_out, _ = jax.tree.map(jnp.negative, jax.grad(lambda x_: potential(model, *x_))(x))
+        f_in, f_out, _ = spring_forces(model, x[0], x[2], *defl)
     x_in, x_out, m = x
 
     # half-ball on ring: -(groove force on half-ball) = F_springs - m a
@@ -340,7 +438,7 @@ def observe(model: Model, q, qd, t, inertial: bool = True) -> Observables:
     load_out = f_out - mh * a_out
 
     # cage force on each ball, along m: -(dV/ds + c s_dot)
-    d, s = deflections(model, *x)
+    d, s = defl
     rate_bb, rate_bc = deflection_rates(model, *x, *v)
     f_cage = -(jax.grad(lambda s_: jnp.sum(hertz_energy_scalar(p.k_ball_cage, s_)))(s)
                + (p.damping_ball_cage * rate_bc if inertial else 0.0))

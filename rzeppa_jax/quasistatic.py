@@ -34,7 +34,17 @@ import lineax as lx
 import optimistix as optx
 
 from . import clearance as _cl
-from .dynamics import CAGE, TWIST, Model, make_model, observe, positions, potential
+from .dynamics import (
+    CAGE,
+    TWIST,
+    Model,
+    make_model,
+    observe,
+    paper_deflections,
+    positions,
+    potential,
+    spring_forces,
+)
 from .errors import Errors
 from .params import DEG, CageSupport, JointParams
 from .simulate import (
@@ -43,8 +53,8 @@ from .simulate import (
     _equilibrium_residual,
     _kinematic_reference,
     _residual_weights,
-    start_guess,
     run_checked,
+    start_guess,
 )
 
 
@@ -112,17 +122,21 @@ def residual(z, theta, model: Model, inertial: bool = True):
         g = _equilibrium_residual(z, (model, theta)) * _force_scale(model)
     else:
         qk, _, _ = _kinematic_reference(model, theta)
-        g = _static_forces(model, qk + STATE_SCALE * z, theta / p.omega_in)
+        g = _static_forces(model, qk + STATE_SCALE * z, theta / p.omega_in, STATE_SCALE * z, qk)
     if p.cage_support is CageSupport.BISECTOR:
         g = g.at[CAGE].set(z[CAGE])
     return g
 
 
-def _static_forces(model: Model, q, t):
-    """Generalised forces of the springs and the resisting torque alone [N m]."""
-    f = jax.grad(lambda x_: potential(model, *x_))(positions(model, q, t))
-    _, vjp = jax.vjp(lambda q_: positions(model, q_, t), q)
-    gen = vjp(jax.tree.map(jnp.negative, f))[0]
+def _static_forces(model: Model, q, t, dq=None, qk=None):
+    """Generalised forces of the springs and the resisting torque alone [N m] (dq = q - q_kin:
+    see ``dynamics.paper_deflections``)."""
+    x, vjp = jax.vjp(lambda q_: positions(model, q_, t), q)
+    if model.params.is_clearance:
+        f = jax.tree.map(jnp.negative, jax.grad(lambda x_: potential(model, *x_))(x))
+    else:
+        f = spring_forces(model, x[0], x[2], *paper_deflections(model, q, t, dq, qk))
+    gen = vjp(f)[0]
     return gen.at[TWIST].add(-model.params.torque)
 
 

@@ -47,6 +47,14 @@ from .geometry import kinematic_u_derivatives
 from .params import DEG, CageSupport, JointParams
 
 STATE_SCALE = 1e-6  # rad per unit of state
+# Cage tilt of the equilibrium searches' start, both axes, in state units (1 nrad): on the
+# bisector plane, with no window or inner-groove error, every ball-cage spring of the start is
+# exactly unloaded, where Hertz stiffness is exactly zero, so the Jacobian's cage rows and
+# columns vanish and the first linear solve returns NaN.  1 nrad loads them by ~4e-11 m
+# (1e-5 of a working deflection): a start, not a physical offset (the root does not depend on
+# it).  Before the springs were evaluated at ``dynamics.accurate_deflections`` the
+# deflections' round-off (~1e-18 m) did the same by accident.
+CAGE_SEAT = 1e-3
 ENERGY_SCALE = 1e-6  # J per unit of the work accounts
 
 
@@ -255,7 +263,8 @@ def _vector_field(theta, z, model: Model):
     qk, dqk, ddqk = _kinematic_reference(model, theta)
     q = qk + STATE_SCALE * z[:nq]
     qd = omega * (dqk + STATE_SCALE * z[nq : 2 * nq])
-    qdd, p_in, p_out, p_diss = accelerations_and_powers(model, q, qd, theta / omega)
+    qdd, p_in, p_out, p_diss = accelerations_and_powers(model, q, qd, theta / omega,
+                                                        dq=STATE_SCALE * z[:nq], qk=qk)
     zvel_dot = (qdd / omega**2 - ddqk) / STATE_SCALE
     if model.params.cage_support is CageSupport.BISECTOR:
         zvel_dot = zvel_dot.at[CAGE].set(0.0)
@@ -302,7 +311,7 @@ def nominal_twist_guess(p: JointParams):
         return jnp.zeros(_cl.NQ).at[TWIST].set(_cl.nominal_twist(p) / STATE_SCALE)
     d_nom = (p.nominal_ball_groove_load / p.k_ball_ball) ** (2.0 / 3.0)
     twist0 = -d_nom / (p.groove_radius * jnp.cos(p.groove_inclination))
-    return jnp.zeros(NQ).at[TWIST].set(twist0 / STATE_SCALE)
+    return jnp.zeros(NQ).at[TWIST].set(twist0 / STATE_SCALE).at[CAGE].set(CAGE_SEAT)
 
 
 def start_guess(model: Model, theta):
@@ -372,7 +381,8 @@ def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256
         return f * weights
 
     sol2 = optx.least_squares(
-        dyn_residual, optx.Dogleg(rtol=rtol, atol=atol), zpos, max_steps=max_steps, throw=False
+        dyn_residual, optx.Dogleg(rtol=rtol, atol=atol), zpos,
+        max_steps=max_steps, throw=False,
     )
     zpos = sol2.value
     residual = jnp.max(jnp.abs(dyn_residual(zpos, None) / weights))

@@ -49,3 +49,56 @@ def test_static_loads_at_zero_articulation_match_analytic_sharing():
     np.testing.assert_allclose(np.abs(f_bc), float(p.nominal_ball_cage_load), rtol=1e-3)
     # six-fold symmetry: all balls equal to solver precision
     assert np.ptp(f_bb) < 1e-8 * f_bb.mean()
+
+
+@pytest.mark.parametrize("case", ["ideal", "flatness", "groove_radius", "groove_inclination"])
+def test_accurate_deflections_equal_the_position_differences(case):
+    """``accurate_deflections`` (sums of micrometre offsets from the ideal ball centre) is the
+    same function as x_out - x_in and x_in . m - h from the positions, at a random state away
+    from equilibrium: they agree to the positions' own round-off (measured 1.1e-17 m on
+    deflections of 1.5e-5 .. 2.2e-4 m; 5e-17 m allows a few roundings of 5 cm positions)."""
+    from rzeppa_jax.dynamics import accurate_deflections, deflections, positions
+
+    p = rz.JointParams()
+    model = make_model(p, rz.PAPER_CASES[case](), 15 * rz.DEG)
+    th = 0.7
+    dq = jax.random.normal(jax.random.key(2), (15,)) * 1e-4
+    u_in, u_out = kinematic_u(p, model.beta, th)
+    q = dq.at[3:].add(jnp.concatenate([u_in, u_out]))
+    t = jnp.asarray(th / p.omega_in)
+    d0, s0 = deflections(model, *positions(model, q, t))
+    d1, s1 = accurate_deflections(model, dq, t)
+    assert float(jnp.max(jnp.abs(d1 - d0))) < 5e-17
+    assert float(jnp.max(jnp.abs(s1 - s0))) < 5e-17
+    assert float(jnp.min(jnp.linalg.norm(d0, axis=-1))) > 1e-6  # a real test: springs loaded
+
+
+def test_equations_of_motion_carry_no_position_round_off():
+    """The twist acceleration of one state along a line of 1e-13 m error steps:
+    the scatter of its second differences is the round-off of one evaluation.  Computed from
+    position differences (d = x_out - x_in: micrometres between 5 cm points) it was 2.0e-6 ..
+    8.2e-7 state units at three angles (at this state, every spring loaded), which integrated
+    over a revolution made the RMS irregularity noisy by 2.7e-14 and capped every
+    finite-difference check of the gradient (README "Sensitivities"); from
+    ``accurate_deflections`` it is 3.7e-10 .. 4.6e-10.  The bound 2e-8 sits 40x above the new
+    figure and 30x below the old."""
+    from rzeppa_jax import sensitivity as sz
+    from rzeppa_jax.simulate import nominal_twist_guess, vector_field
+
+    p = rz.JointParams()
+    beta = 15 * rz.DEG
+    x0 = np.asarray(sz._flatten(rz.paper_flatness()))
+    units = np.concatenate([np.full(18, rz.MM), np.full(12, rz.DEG)])
+    d = np.random.default_rng(0).standard_normal(30) * units
+    # every spring loaded (nominal elastic twist, the windows' offsets), away from equilibrium
+    z0 = jnp.concatenate([nominal_twist_guess(p), jnp.zeros(15)])
+
+    def twist_acc(x, th):
+        return vector_field(th, z0, make_model(p, sz._unflatten(x), beta))[15]
+
+    xs = jnp.asarray(x0 + 1e-13 * np.arange(32)[:, None] * d)
+    f = jax.jit(jax.vmap(twist_acc, in_axes=(0, None)))
+    for th in (0.3, 1.1, 2.0):
+        v = np.asarray(f(xs, th))
+        noise = np.std(v[2:] - 2 * v[1:-1] + v[:-2]) / np.sqrt(6.0)
+        assert noise < 2e-8, (th, noise)
