@@ -3,10 +3,10 @@
 Reverse-mode gradient at one of the paper's error states (15 deg) against Richardson central
 differences (h and h/2) at several steps h, all 30 entries in one vmapped forward program of
 the gradient's own constant-step simulation.  Prints, per h, the deviation of the smallest
-entries (per mm or deg) and the largest relative deviation of the others (README,
-"Sensitivities": no h reaches 1e-9 absolute for every small entry).
+entries (per mm or deg) and the largest relative deviation of the others: the measurements
+behind the steps tests/test_sensitivity.py uses (README, "Sensitivities").
 
-    python experiments/fd_small_entries.py --case flatness --steps 2e-9,2e-8,2e-7   # ~10 min
+    python experiments/fd_small_entries.py --case flatness --steps 5e-10,2e-9,1e-8   # ~6 min
 """
 
 import argparse
@@ -27,7 +27,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--case", default="flatness", choices=["flatness", "groove_radius",
                                                            "groove_inclination"])
-    ap.add_argument("--steps", default="2e-9,2e-8,2e-7", help="h values [m or rad]")
+    ap.add_argument("--steps", default="5e-10,2e-9,1e-8", help="h values [m or rad]")
     args = ap.parse_args()
     hs = [float(x) for x in args.steps.split(",")]
     params, beta = rz.JointParams(), 15 * rz.DEG

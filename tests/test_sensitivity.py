@@ -32,62 +32,11 @@ def base(params):
     return {c: sz.value_and_grad(params, rz.PAPER_CASES[c](), BETA, m) for c in CASES}
 
 
-def _rms_at(params, x):
-    return float(sz.value_and_grad(params, sz._unflatten(jnp.asarray(x)), BETA,
-                                   sz.Metric("rms")).value)
-
-
-# Largest step of the Taylor test per state, in units of d (one mm or deg per entry, |d| ~ 5.5).
-# Measured (remainder ratios per halving): flatness 4.17, 4.04, 4.03 from 4e-6 (then round-off
-# at 2.5e-7); radius 4.01, 4.06, 3.61 from 4e-6 (round-off below); inclination 1.77, 3.37,
-# 3.92, 4.01 from 4e-6, i.e. quadratic only below 1e-6: under that error one ball almost fully
-# unloads (~2 N of 188 N, tests/test_robustness.py) and the metric's curvature changes over a
-# few nm of error.  The smallest remainders (~1e-13 .. 5e-13) stay 10x above the noise of f
-# (~1e-14: the start's equilibrium is solved to atol 1e-9, not to round-off).
-TAYLOR_START = {"flatness": 4e-6, "groove_radius": 4e-6, "groove_inclination": 1e-6}
-
-
-@pytest.mark.parametrize("case", CASES)
-def test_taylor_remainder_is_quadratic(params, base, case):
-    """|f(x + s d) - f(x) - s d . grad f| divides by 4 (within 20 %) at each of three halvings
-    of s, along a random direction d (one mm or deg per entry, normal), at the paper's three
-    error states: the gradient is the derivative of the very function evaluated, to second
-    order, in every direction at once."""
-    s0 = base[case]
-    x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
-    g = np.asarray(sz._flatten(s0.errors))
-    d = np.random.default_rng(1).standard_normal(30) * UNITS
-    rem = []
-    for eps in TAYLOR_START[case] * 0.5 ** np.arange(4):
-        rem.append(abs(_rms_at(params, x0 + eps * d) - float(s0.value) - eps * g @ d))
-    ratios = np.array(rem[:-1]) / np.array(rem[1:])
-    assert np.all(np.abs(ratios - 4.0) < 0.8), ratios
-
-
-@pytest.mark.parametrize("case", CASES)
-def test_gradient_matches_central_differences_on_the_largest_entries(params, base, case):
-    """The largest gradient entry against central differences, 1e-3 relative (every
-    entry: the slow test below).  Step h = 1e-9 m or rad, from the measured truncation:
-    for the largest flatness entry h = 1e-7 / 1e-8 / 1e-9 gave 2.6e-2 / 1.3e-3 / 3.9e-6
-    relative error (quadratic: the metric's curvature changes on a ~50 nm scale, where one
-    ball nearly unloads); the noise of f (~1e-14, see TAYLOR_START) over 2h adds ~1e-5.
-    Measured at h = 1e-9: 3.9e-6 (flatness), 1.1e-5 (radius), 1.4e-5 (inclination)."""
-    s = base[case]
-    x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
-    g = np.asarray(sz._flatten(s.errors))
-    h = 1e-9
-    for i in np.argsort(-np.abs(g))[:1]:
-        e = np.zeros(30)
-        e[i] = h
-        fd = (_rms_at(params, x0 + e) - _rms_at(params, x0 - e)) / (2 * h)
-        assert abs(fd - g[i]) < 1e-3 * abs(g[i]), (i, fd, g[i])
-
-
 @pytest.fixture(scope="module")
 def batched_rms(params):
-    """RMS of many error vectors in one vmapped forward program (the same constant-step
-    simulation as the gradient's): constant steps run in lockstep, so a batch costs no more
-    than its members."""
+    """RMS of many error vectors in one vmapped forward program: the very function the
+    gradient program differentiates (the same constant-step simulation and metric).  Constant
+    steps run in lockstep, so a batch costs no more than its members (~0.25 s each here)."""
     import jax
 
     from rzeppa_jax.simulate import _simulate
@@ -100,38 +49,77 @@ def batched_rms(params):
         res = _simulate(params, sz._unflatten(x), BETA, settings)
         return sz.metric_vector(res.irregularity[-spr - 1:], spr, 1e-6) @ w
 
-    return jax.jit(jax.vmap(one))
+    f = jax.jit(jax.vmap(one))
+    return lambda xs: np.asarray(f(jnp.asarray(xs)))
 
 
+# Round-off noise of one evaluation of the RMS (experiments/forward_noise.py, second
+# differences along a line of 1e-13 m steps): 2.8e-17 (flatness), 3.7e-17 (radius), 1.8e-17
+# (inclination), 8e-14 .. 1.3e-12 of the value.  (Before the springs were evaluated at
+# ``dynamics.accurate_deflections`` it was 2.7e-14 / 7.6e-15 / 8.3e-15, 1000x more: the
+# position differences' round-off in the kN spring forces.)
+#
+# Largest step of the Taylor test per state, in units of d (one mm or deg per entry, |d| ~ 5.5).
+# Under the flatness and inclination errors one ball almost unloads (~0.2 N and ~2 N of 188 N,
+# tests/test_robustness.py), where Hertz stiffness vanishes: the metric's curvature changes
+# over tens of nm of error, so the remainder is quadratic only for steps below that
+# (measured: inclination from 4e-6 gives ratios 1.77, 3.37, 3.92, 4.01; from 1e-6 the last
+# three).  The smallest remainders (~1e-13) stay 1e3x above the noise.
+TAYLOR_START = {"flatness": 4e-6, "groove_radius": 4e-6, "groove_inclination": 1e-6}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_taylor_remainder_is_quadratic(base, batched_rms, case):
+    """|f(x + s d) - f(x) - s d . grad f| divides by 4 (within 20 %) at each of three halvings
+    of s, along a random direction d (one mm or deg per entry, normal), at the paper's three
+    error states: the gradient is the derivative of the very function evaluated, to second
+    order, in every direction at once."""
+    s0 = base[case]
+    x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
+    g = np.asarray(sz._flatten(s0.errors))
+    d = np.random.default_rng(1).standard_normal(30) * UNITS
+    eps = TAYLOR_START[case] * 0.5 ** np.arange(4)
+    f = batched_rms(np.concatenate([x0[None], x0 + eps[:, None] * d]))
+    rem = np.abs(f[1:] - f[0] - eps * (g @ d))
+    ratios = rem[:-1] / rem[1:]
+    print(f"\n{case}: remainders {rem}, ratios {ratios}")
+    assert np.all(np.abs(ratios - 4.0) < 0.8), ratios
+
+
+# Central-difference step per state [m or rad], from the measured trade-off
+# (experiments/fd_small_entries.py, Richardson from h and h/2; worst relative deviation of the
+# entries above 1e-4 of the largest at h = 5e-10 / 2e-9 / 1e-8; README "Sensitivities"):
+#   flatness     2.4e-4 / 4.8e-4 / 3.3e-3 (truncation)
+#   radius       1.2e-2 (round-off) / 2.7e-3 (round-off) / 5.6e-4
+#   inclination  4.5e-4 / 1.3e-4 / 4.1e-3 (truncation)
+# Truncation: under the flatness and inclination errors the metric curves on the ~50 nm scale
+# on which one ball unloads (above); round-off: ~1.5 x 3e-17 / h against entries down to 2e-5
+# per m or rad (the radius state's metric and gradient are 10x smaller and every ball stays
+# loaded, so there the step can be 5x longer).
 FD_STEP = {"flatness": 2e-9, "groove_radius": 1e-8, "groove_inclination": 2e-9}
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES)
 def test_every_gradient_entry_matches_central_differences(base, batched_rms, case):
-    """All 30 entries against central differences: within 1e-3 relative, or, for entries
-    near zero, 1e-4 of the largest entry.  Richardson extrapolation of central differences at
-    h and h/2 (m or rad), h per state (FD_STEP): under the flatness and inclination errors the
-    metric's curvature changes on a ~50 nm scale of error (one ball nearly unloads), so h must
-    be far below it (measured with h = 1e-8 the h^4 term, (1e-8 / 50 nm)^4 ~ 2e-3, left
-    2.5e-3 on one flatness entry); under the radius error every ball stays loaded and the
-    metric is 10x smaller, so there the noise of f (~1e-14, see TAYLOR_START) over 2h is what
-    limits (measured with h = 2e-9: 1.3e-3 on an inclination entry of 0.01).  The 120
-    perturbed runs go through one vmapped forward program."""
+    """All 30 entries against central differences of the same metric: within 1e-3 relative,
+    or 1e-9 absolute (per m or rad, the gradient's own units) where an entry is ~0.  Richardson
+    extrapolation of central differences at h and h/2 (FD_STEP).  Measured: every entry within
+    5e-4 (flatness), 5.6e-4 (radius), 1.8e-4 (inclination) relative, including the smallest,
+    1e-4 .. 1e-3 of the largest; the 120 perturbed runs go through one vmapped program."""
     s = base[case]
     x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
     g = np.asarray(sz._flatten(s.errors))
     h = FD_STEP[case]
     steps = np.concatenate([np.eye(30) * hh * sign for hh in (h, h / 2) for sign in (1, -1)])
-    f = np.asarray(batched_rms(jnp.asarray(x0 + steps))).reshape(2, 2, 30)
+    f = batched_rms(x0 + steps).reshape(2, 2, 30)
     central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
     fd = (4 * central[1] - central[0]) / 3
-    floor = 1e-4 * np.abs(g).max()
     dev = np.abs(fd - g)
-    print(f"\n{case}: max relative deviation {np.max(dev / np.abs(g)):.2e} "
-          f"(entry {sz.entry_names()[int(np.argmax(dev / np.abs(g)))]}), max absolute "
-          f"{np.max(dev * UNITS):.2e} per mm or deg, largest entry {np.abs(g).max():.3g}")
-    bad = dev >= np.maximum(1e-3 * np.abs(g), floor)
+    rel = dev / np.abs(g)
+    print(f"\n{case}: max relative deviation {rel.max():.2e} (entry "
+          f"{sz.entry_names()[int(np.argmax(rel))]}), smallest entry {np.abs(g).min():.3g} "
+          f"per m or rad, largest {np.abs(g).max():.3g}")
+    bad = dev >= np.maximum(1e-3 * np.abs(g), 1e-9)
     assert not bad.any(), [(sz.entry_names()[i], fd[i], g[i]) for i in np.flatnonzero(bad)]
 
 
