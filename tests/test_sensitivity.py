@@ -90,13 +90,14 @@ def test_taylor_remainder_is_quadratic(base, batched_rms, case):
 # (experiments/fd_small_entries.py, Richardson from h and h/2; worst relative deviation of the
 # entries above 1e-4 of the largest at h = 5e-10 / 2e-9 / 1e-8; README "Sensitivities"):
 #   flatness     2.4e-4 / 4.8e-4 / 3.3e-3 (truncation)
-#   radius       1.2e-2 (round-off) / 2.7e-3 (round-off) / 5.6e-4
+#   radius       1.2e-2 (round-off) / 2.7e-3 (round-off) / 5.6e-4 (round-off; the test's own
+#                runs gave 6.5e-4 and 7.3e-4), and 2.6e-4 at 2e-8, 3.3e-4 at 4e-8
 #   inclination  4.5e-4 / 1.3e-4 / 4.1e-3 (truncation)
 # Truncation: under the flatness and inclination errors the metric curves on the ~50 nm scale
 # on which one ball unloads (above); round-off: ~1.5 x 3e-17 / h against entries down to 2e-5
 # per m or rad (the radius state's metric and gradient are 10x smaller and every ball stays
-# loaded, so there the step can be 5x longer).
-FD_STEP = {"flatness": 2e-9, "groove_radius": 1e-8, "groove_inclination": 2e-9}
+# loaded, so there the step can be 10x longer).
+FD_STEP = {"flatness": 2e-9, "groove_radius": 2e-8, "groove_inclination": 2e-9}
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -104,8 +105,10 @@ def test_every_gradient_entry_matches_central_differences(base, batched_rms, cas
     """All 30 entries against central differences of the same metric: within 1e-3 relative,
     or 1e-9 absolute (per m or rad, the gradient's own units) where an entry is ~0.  Richardson
     extrapolation of central differences at h and h/2 (FD_STEP).  Measured: every entry within
-    5e-4 (flatness), 5.6e-4 (radius), 1.8e-4 (inclination) relative, including the smallest,
-    1e-4 .. 1e-3 of the largest; the 120 perturbed runs go through one vmapped program."""
+    4.8e-4 (flatness), 1.3e-4 (inclination) relative, including the smallest, 1e-4 .. 1e-3 of
+    the largest; radius 2.6e-4 at its step (experiments/fd_small_entries.py; 6.5e-4 .. 7.3e-4
+    at 1e-8, where round-off limited).  The 120 perturbed runs go through one vmapped
+    program."""
     s = base[case]
     x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
     g = np.asarray(sz._flatten(s.errors))
