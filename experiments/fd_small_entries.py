@@ -10,17 +10,13 @@ behind the steps tests/test_sensitivity.py uses (README, "Sensitivities").
 """
 
 import argparse
-import importlib
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 import rzeppa_jax as rz
 from rzeppa_jax import sensitivity as sz
-
-sim = importlib.import_module("rzeppa_jax.simulate")  # the module (rz.simulate is the function)
 
 
 def main():
@@ -36,15 +32,9 @@ def main():
     s = sz.value_and_grad(params, rz.PAPER_CASES[args.case](), beta, sz.Metric("rms"))
     g = np.asarray(sz._flatten(s.errors))
     print(f"gradient: {time.perf_counter() - t0:.0f} s (with compile)", flush=True)
-    settings = sz.GRADIENT_SETTINGS
-    spr = settings.samples_per_revolution
-    w = sz.Metric("rms").weights()
+    rms_batch = sz.batched_metric(params, beta)  # the gradient's own forward program
 
-    def rms(x):
-        res = sim._simulate(params, sz._unflatten(x), beta, settings)
-        return sz.metric_vector(res.irregularity[-spr - 1:], spr, 1e-6) @ w
-
-    f = jax.jit(jax.vmap(rms))
+    f = rms_batch
     x0 = np.asarray(sz._flatten(rz.PAPER_CASES[args.case]()))
     names = sz.entry_names()
     gu = g * units

@@ -10,17 +10,13 @@ All N runs go through one vmapped forward program.
 """
 
 import argparse
-import importlib
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 import rzeppa_jax as rz
 from rzeppa_jax import sensitivity as sz
-
-sim = importlib.import_module("rzeppa_jax.simulate")  # the module (rz.simulate is the function)
 
 
 def main():
@@ -31,20 +27,14 @@ def main():
     ap.add_argument("--beta", type=float, default=15.0, help="articulation [deg]")
     args = ap.parse_args()
     params, beta = rz.JointParams(), args.beta * rz.DEG
-    settings = sz.GRADIENT_SETTINGS
-    spr = settings.samples_per_revolution
-    w = sz.Metric("rms").weights()
-
-    def rms(x):
-        res = sim._simulate(params, sz._unflatten(x), beta, settings)
-        return sz.metric_vector(res.irregularity[-spr - 1:], spr, 1e-6) @ w
+    rms_batch = sz.batched_metric(params, beta)  # the gradient's own forward program
 
     units = np.concatenate([np.full(18, rz.MM), np.full(12, rz.DEG)])
     d = np.random.default_rng(0).standard_normal(30) * units
     x0 = np.asarray(sz._flatten(rz.PAPER_CASES[args.case]()))
     xs = x0 + args.h * np.arange(args.n)[:, None] * d
     t0 = time.perf_counter()
-    f = np.asarray(jax.jit(jax.vmap(rms))(jnp.asarray(xs)))
+    f = np.asarray(rms_batch(jnp.asarray(xs)))
     second = f[2:] - 2 * f[1:-1] + f[:-2]
     noise = np.std(second) / np.sqrt(6.0)
     print(f"{args.case}, beta = {args.beta:g} deg: RMS {f[0]:.6e}; noise of one evaluation "

@@ -260,3 +260,20 @@ __all__ = [
     "entry_names",
     "per_unit",
 ]
+
+
+def batched_metric(params: JointParams, beta, metric: Metric | None = None):
+    """The metric ``value_and_grad`` differentiates, as one jitted program vmapped over flat
+    error vectors (n, 30) [m, rad]: the same constant-step simulation, without the gradient.
+    Constant steps run in lockstep, so a batch costs no more than its members: the cheap way
+    to evaluate many perturbed states (finite differences, noise and Taylor checks)."""
+    settings = GRADIENT_SETTINGS
+    spr = settings.samples_per_revolution
+    metric = Metric("rms") if metric is None else metric
+    w = metric.weights()
+
+    def one(x):
+        res = _simulate_program(params, _unflatten(x), beta, settings)
+        return metric_vector(res.irregularity[-spr - 1:], spr, metric.width) @ w
+
+    return jax.jit(jax.vmap(one))
