@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .contact import one_sided_energy, one_sided_force
 from .errors import N_BALLS
@@ -44,7 +45,7 @@ from .geometry import Grooves, cage_normal, grooves, kinematic_u_derivatives, ro
 NQ = 3 + 3 * N_BALLS
 BALLS = slice(3, NQ)
 INNER, OUTER = -1.0, 1.0  # ring_sign: where the ring's flanks lie (radially in / out)
-SIGNS = jnp.array([-1.0, 1.0])  # the two flanks of a groove (negative, positive side)
+SIGNS = np.array([-1.0, 1.0])  # the two flanks of a groove (negative, positive side)
 
 
 # ----------------------------------------------------------------------------- kinematics

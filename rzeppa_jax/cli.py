@@ -747,7 +747,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from ._cache import enable_compile_cache
+    from ._xla import use_measured_cpu_flags
 
+    # before the first computation: XLA reads its flags when the backend starts (~20 %
+    # faster compiles and runs here, rzeppa_jax/_xla.py)
+    use_measured_cpu_flags()
     args = build_parser().parse_args(argv)
     args.argv = None if argv is None else list(argv)
     # compiled programs kept on disk: a second run of a command loads them in seconds

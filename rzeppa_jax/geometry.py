@@ -5,12 +5,14 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .errors import N_BALLS, Errors
 from .params import JointParams
 
-E_Z = jnp.array([0.0, 0.0, 1.0])
+# numpy, not jnp: a jnp constant at import would start the JAX backend (and fix its flags)
+E_Z = np.array([0.0, 0.0, 1.0])
 
 
 def rot_y(a):

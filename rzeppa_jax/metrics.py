@@ -9,10 +9,11 @@ k * n_rev, so an order spectrum is exact for every order below the Nyquist order
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from .geometry import E_Z, rot_y
 
-E_X = jnp.array([1.0, 0.0, 0.0])
+E_X = np.array([1.0, 0.0, 0.0])  # numpy: no JAX computation at import
 
 
 def _periodic(signal):
@@ -70,6 +71,14 @@ def jax_logsumexp(x):
     return m + jnp.log(jnp.sum(jnp.exp(x - m)))
 
 
+def safe_sqrt(x):
+    """sqrt with a finite (zero) derivative at 0 (the double-where idiom): the RMS of an
+    exactly constant signal (beta = 0) has no direction to grow in, and a term of zero weight
+    must not turn a gradient into 0 * inf = NaN."""
+    pos = x > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+
+
 def rms(signal):
     """Root mean square about the mean over whole revolutions."""
     x = _periodic(signal)
@@ -121,6 +130,7 @@ __all__ = [
     "peak_to_peak",
     "smooth_peak_to_peak",
     "rms",
+    "safe_sqrt",
     "mean_square",
     "mean",
     "inplane_moments",

@@ -1,7 +1,13 @@
 """Shared, session-scoped simulations: JIT compile is the cost, so every test that needs a
 run of the default program reuses the same compiled function and the same results."""
 
-import jax
+from rzeppa_jax._xla import use_measured_cpu_flags
+
+# the command line's XLA CPU flag (rzeppa_jax/_xla.py: ~20 % faster compiles, 40 % fewer
+# memory maps), set before the first computation so that the suite runs the programs users get
+use_measured_cpu_flags()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -20,6 +26,43 @@ import rzeppa_jax as rz  # noqa: E402
 rz.enable_compile_cache(os.environ.get("RZEPPA_TEST_CACHE")
                         or os.path.join(tempfile.gettempdir(), "rzeppa_jax_test_cache"))
 from rzeppa_jax import metrics  # noqa: E402
+
+# Each compiled XLA CPU program holds three memory maps per kernel (~16,000 for one of our
+# large programs, measured from /proc/self/maps), and a process that passes Linux's
+# vm.max_map_count (65530 by default) aborts inside the compiler ("Fatal Python error:
+# Aborted"): CI lost a worker that way at ~64,000 maps, after it had compiled a dozen large
+# programs.  So after each test, a worker near the limit drops every compiled program
+# (jax.clear_caches: measured, the maps are released); a later test that needs one compiles
+# it again, or loads it from the compilation cache.  The headroom is for the next test's
+# compiles: the largest single test added ~14,000 maps in one measured run.
+_MAP_HEADROOM = 25_000
+
+
+def _count_lines(path):
+    try:
+        with open(path) as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux
+        return None
+
+
+def _map_limit():
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            return int(f.read())
+    except (OSError, ValueError):
+        return None
+
+
+@pytest.fixture(autouse=True)
+def _bounded_memory_maps():
+    yield
+    limit, used = _map_limit(), _count_lines("/proc/self/maps")
+    if limit is not None and used is not None and used > limit - _MAP_HEADROOM:
+        import gc
+
+        jax.clear_caches()
+        gc.collect()
 
 
 try:  # property tests (tests/test_config_fuzz.py)

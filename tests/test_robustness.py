@@ -104,3 +104,34 @@ def test_solver_failure_is_reported_with_advice(params):
     settings = rz.SolverSettings(max_steps=50)
     with pytest.raises(rz.SimulationError, match=r"beta = 15 deg.*max_steps"):
         rz.simulate(params, rz.Errors(), 15 * rz.DEG, settings)
+
+
+def test_measured_cpu_flag_respects_the_users_choice(monkeypatch):
+    """The command line's XLA flag (rzeppa_jax/_xla.py) is added to an empty XLA_FLAGS, keeps
+    the other flags, leaves an explicit choice of the same flag alone, and is not set for a
+    jaxlib older than the one measured (XLA aborts on a flag it does not know)."""
+    from rzeppa_jax import _xla
+
+    env = {}
+    _xla.use_measured_cpu_flags(env)
+    assert env["XLA_FLAGS"] == _xla.FLAG
+    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    _xla.use_measured_cpu_flags(env)
+    assert env["XLA_FLAGS"].split() == ["--xla_force_host_platform_device_count=2", _xla.FLAG]
+    env = {"XLA_FLAGS": f"--{_xla.FLAG_NAME}=true"}
+    assert _xla.use_measured_cpu_flags(env) is False
+    assert env["XLA_FLAGS"] == f"--{_xla.FLAG_NAME}=true"
+    monkeypatch.setattr(_xla, "MIN_JAXLIB", (99, 0))
+    env = {}
+    assert _xla.use_measured_cpu_flags(env) is False and "XLA_FLAGS" not in env
+
+
+def test_import_starts_no_jax_backend():
+    """Importing the package computes nothing (no jnp constant at module level): XLA reads
+    its flags when the backend starts, so a user can still set them after the import."""
+    import subprocess
+    import sys
+
+    code = ("import rzeppa_jax\nfrom jax._src import xla_bridge\n"
+            "assert not xla_bridge.backends_are_initialized()\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
