@@ -427,35 +427,51 @@ class Variables(eqx.Module):
         return ToleranceSpec(errors_from_flat(flat), distribution)
 
 
-def sample_metric(params, flat_errors, beta, settings, metric: str = "peak_to_peak"):
-    """One sample's irregularity metric (dimensionless) on the quasi-static path, and ok."""
+def metric_vector(r, samples_per_revolution: int):
+    """Every allocation metric of the irregularity r, in ``ALLOC_METRICS`` order:
+    [peak-to-peak, RMS, |c_1|, |c_2|] (dimensionless)."""
+    x = metrics._periodic(r)
+    c = metrics.order_components(r, samples_per_revolution, 2)[1:]
+    # zero-safe square root and modulus: a row of weight 0 must not turn the gradient into
+    # 0 * inf = NaN where it vanishes (the RMS at beta = 0, an order the errors do not excite)
+    nz = c != 0
+    return jnp.concatenate([jnp.stack([jnp.max(x) - jnp.min(x),
+                                       metrics.safe_sqrt(jnp.mean((x - jnp.mean(x)) ** 2))]),
+                            jnp.where(nz, jnp.abs(jnp.where(nz, c, 1.0)), 0.0)])
+
+
+def metric_weights(metric: str) -> np.ndarray:
+    """One-hot selection of ``metric`` (one of ``ALLOC_METRICS``) in ``metric_vector``."""
+    return np.eye(len(ALLOC_METRICS))[ALLOC_METRICS.index(metric)]
+
+
+def sample_metric(params, flat_errors, beta, settings, weights):
+    """One sample's irregularity metric ``weights . metric_vector`` (dimensionless) on the
+    quasi-static path, and ok."""
     from .quasistatic import irregularity
     import optimistix as optx
 
     r, result = irregularity(params, errors_from_flat(flat_errors), beta, settings)
-    spr = settings.samples_per_revolution
-    if metric == "peak_to_peak":
-        y = metrics.peak_to_peak(r)
-    elif metric == "rms":
-        y = metrics.rms(r)
-    else:
-        k = int(metric[-1])
-        y = jnp.abs(metrics.order_components(r, spr, k)[k])
+    y = jnp.asarray(weights) @ metric_vector(r, settings.samples_per_revolution)
     ok = (result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(r))
     return y, ok
 
 
 @eqx.filter_jit
-def _batch_value_and_grad(params, beta, settings, t_flat, xi, metric):
-    """Per-sample metric and its gradient w.r.t. the 30 half-widths (errors = t * xi)."""
+def _batch_value_and_grad(params, beta, settings, flat_errors, weights):
+    """Per-sample metric and its gradient w.r.t. the sample's 30 errors (n, 30) [m, rad].
+    The metric is selected by a traced weight vector, and the tolerance parametrisation
+    (errors = t * xi, so d/dt = xi * d/d errors) is applied outside: one program serves every
+    metric, tolerance vector and angle (and tests/test_quasistatic.py's check of the implicit
+    gradient against finite differences)."""
 
-    def one(x):
+    def one(e):
         (y, ok), g = jax.value_and_grad(
-            lambda t: sample_metric(params, t * x, beta, settings, metric), has_aux=True
-        )(t_flat)
+            lambda e: sample_metric(params, e, beta, settings, weights), has_aux=True
+        )(e)
         return y, g, ok
 
-    return jax.vmap(one)(xi)
+    return jax.vmap(one)(flat_errors)
 
 
 class EvaluationStore:
@@ -543,20 +559,28 @@ class SampleEvaluator:
         return y, g, ok
 
     def _evaluate(self, t_flat, xi, beta):
-        n = xi.shape[0]
+        xi = np.asarray(xi, np.float64)
+        y, g, ok = self.at_errors(xi * np.asarray(t_flat, np.float64), beta)
+        self.calls += 1
+        return y, g * xi, ok  # d/dt = xi * d/d errors, for errors = t * xi
+
+    def at_errors(self, flat_errors, beta):
+        """values (n,), gradients w.r.t. the errors (n, 30) [per m or rad], ok (n,) of the
+        metric at explicit flat error vectors (n, 30) [m, rad]."""
+        flat_errors = np.asarray(flat_errors, np.float64)
+        n = flat_errors.shape[0]
         chunk = min(self.chunk, int(math.ceil(n / self.n_devices) * self.n_devices))
         n_pad = int(math.ceil(n / chunk) * chunk)
-        xi_p = np.concatenate([xi, np.repeat(xi[:1], n_pad - n, axis=0)])  # dropped after
-        tf = jnp.asarray(t_flat, jnp.float64)
+        e_p = np.concatenate([flat_errors, np.repeat(flat_errors[:1], n_pad - n, axis=0)])
         b = jnp.asarray(beta, jnp.float64)
+        w = jnp.asarray(metric_weights(self.metric))
         ys, gs, oks = [], [], []
-        for i in range(0, n_pad, chunk):
-            x = jax.device_put(jnp.asarray(xi_p[i:i + chunk]), self.sharding)
-            y, g, ok = _batch_value_and_grad(self.params, b, self.settings, tf, x, self.metric)
+        for i in range(0, n_pad, chunk):  # the padding (copies of the first) is dropped
+            e = jax.device_put(jnp.asarray(e_p[i:i + chunk]), self.sharding)
+            y, g, ok = _batch_value_and_grad(self.params, b, self.settings, e, w)
             ys.append(np.asarray(y))
             gs.append(np.asarray(g))
             oks.append(np.asarray(ok))
-        self.calls += 1
         return (np.concatenate(ys)[:n], np.concatenate(gs)[:n],
                 np.concatenate(oks)[:n].astype(bool))
 

@@ -9,7 +9,7 @@ import pytest
 
 import rzeppa_jax as rz
 from rzeppa_jax import metrics
-from rzeppa_jax.quasistatic import irregularity
+from rzeppa_jax.errors import errors_to_flat
 
 ERROR_CASES = ["flatness", "groove_radius", "groove_inclination"]
 
@@ -87,65 +87,56 @@ def test_inertial_loads_are_what_separates_statics(qs_runs, static_runs):
 
 
 # ----------------------------------------------------------------------------- gradients
-def _flat(errors):
-    return np.concatenate([np.asarray(x).ravel() for x in jax.tree.leaves(errors)])
+def flat(errors):
+    return np.asarray(errors_to_flat(errors))
 
 
-def _unflat(vec, like):
-    leaves, tree = jax.tree.flatten(like)
-    out, i = [], 0
-    for leaf in leaves:
-        n = np.size(leaf)
-        out.append(jnp.asarray(vec[i : i + n]).reshape(np.shape(leaf)))
-        i += n
-    return jax.tree.unflatten(tree, out)
+@pytest.fixture(scope="module")
+def qs_gradient(params):
+    """RMS irregularity on the quasi-static path at 15 deg and its gradient w.r.t. the 30
+    errors by implicit differentiation, for a batch of flat error vectors (n, 30): the
+    tolerance allocation's compiled program (``allocate.SampleEvaluator``, chunks of 4; the
+    metric is a traced weight vector there), so the suite compiles one implicit-gradient
+    program, not two (each ~2.5 min)."""
+    from rzeppa_jax import allocate as al
 
+    ev = al.SampleEvaluator(params, rz.QuasiStaticSettings(), "rms")
 
-@pytest.fixture(scope="session")
-def qs_metric(params):
-    settings = rz.QuasiStaticSettings()
+    def f(flat):
+        y, g, ok = ev.at_errors(np.atleast_2d(flat), 15 * rz.DEG)
+        assert ok.all()
+        return y, g
 
-    def f(errors):  # the lean irregularity-only function: a shorter compile under grad
-        r, _ = irregularity(params, errors, 15 * rz.DEG, settings)
-        return metrics.mean_square(r)
-
-    vg = jax.jit(jax.value_and_grad(f))
-    # values for finite differences from the same compiled program (one compile, not two)
-    return (lambda e: vg(e)[0]), vg
+    return f
 
 
 @pytest.mark.parametrize("case", ERROR_CASES)
-@pytest.mark.xdist_group("qs_gradient")  # one worker, one compile of the implicit gradient
-def test_implicit_gradient_matches_finite_differences(qs_metric, case):
-    """d(mean square irregularity)/d(each of the 30 errors) by implicit differentiation
-    against finite differences, within 1e-5 of the gradient's largest component.
+@pytest.mark.xdist_group("allocation")  # the allocation's program: one worker, one compile
+def test_implicit_gradient_matches_finite_differences(qs_gradient, case):
+    """d(RMS irregularity)/d(each of the 30 errors) by implicit differentiation against
+    finite differences, within 1e-5 of the gradient's largest component.
 
     The step must be small against the shortest length scale of the metric, which is not the
     size of the errors: under the paper's flatness error one ball-groove spring unloads to
     0.17 N, a deflection of only 45 nm, and the solution's sensitivity changes over that
     distance (a 1e-7 step crossed it and gave a wrong sign).  Central differences at h and
     h/2 combined by Richardson extrapolation, h = 2e-9 (m or rad): truncation (h / 45 nm)^4
-    ~ 4e-6 before the extrapolation's own constant, measured 5e-8 of the largest component;
-    the equilibria are exact to round-off (Newton's last step), so f's noise of ~1e-14
-    relative gives ~1e-12 / h of error, negligible."""
-    f, vg = qs_metric
-    errors = rz.PAPER_CASES[case]()
-    value, grad = vg(errors)
-    g = _flat(grad)
-    x0 = _flat(errors)
+    ~ 4e-6 before the extrapolation's own constant; the equilibria are exact to round-off
+    (Newton's last step), so f's noise of ~1e-14 relative gives ~1e-12 / h of error,
+    negligible.  The 120 perturbed values and the gradient come from one batched program."""
+    x0 = flat(rz.PAPER_CASES[case]())
     h = 2e-9
-
-    def central(i, step):
-        e = np.zeros_like(x0)
-        e[i] = step
-        return (float(f(_unflat(x0 + e, errors))) - float(f(_unflat(x0 - e, errors)))) / (
-            2 * step
-        )
-
-    fd = np.array([(4 * central(i, h / 2) - central(i, h)) / 3 for i in range(x0.size)])
+    steps = np.concatenate([np.eye(30) * hh * sign for hh in (h, h / 2) for sign in (1, -1)])
+    y, g = qs_gradient(np.concatenate([x0[None], x0 + steps]))
+    g = g[0]
+    f = y[1:].reshape(2, 2, 30)
+    central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
+    fd = (4 * central[1] - central[0]) / 3
     scale = np.max(np.abs(g))
-    assert scale > 0 and np.isfinite(float(value))
-    assert np.max(np.abs(g - fd)) < 1e-5 * scale, np.max(np.abs(g - fd)) / scale
+    err = np.max(np.abs(g - fd)) / scale
+    print(f"\n{case}: max |grad - fd| / max |grad| = {err:.2e}")
+    assert scale > 0 and np.isfinite(y[0])
+    assert err < 1e-5, err
 
 
 # slow: ~640 s in the default suite (the reverse-mode and implicit-gradient compiles it needs
@@ -153,8 +144,7 @@ def test_implicit_gradient_matches_finite_differences(qs_metric, case):
 @pytest.mark.slow
 @pytest.mark.parametrize("case, scale", [("groove_radius", 1.0), ("groove_inclination", 0.1)])
 @pytest.mark.xdist_group("sensitivity")  # shares the one reverse-mode program
-def test_implicit_gradient_matches_dynamic_gradient(params, qs_runs, qs_metric, dyn_metric,
-                                                    case, scale):
+def test_implicit_gradient_matches_dynamic_gradient(params, qs_gradient, case, scale):
     """The same gradient through the time integration (reverse mode through diffeqsolve)
     within 2 % (norm of the difference over the norm; measured 2.2e-3 and 8.0e-4), at 15 deg,
     where every ball stays loaded (asserted: the lightest ball-groove load above 2 N).
@@ -169,9 +159,11 @@ def test_implicit_gradient_matches_dynamic_gradient(params, qs_runs, qs_metric, 
     errors = jax.tree.map(lambda x: scale * x, rz.PAPER_CASES[case]())
     res = rz.simulate(params, errors, 15 * rz.DEG, rz.QuasiStaticSettings())
     assert float(jnp.min(res.obs.ball_groove_force)) > 2.0
-    _, g_s = qs_metric[1](errors)
-    g_d = dyn_metric(errors).errors
-    g_s, g_d = _flat(g_s), _flat(g_d)
+    _, g_s = qs_gradient(flat(errors))
+    from rzeppa_jax import sensitivity as sz  # the reverse-mode program, metric RMS as here
+
+    g_s = g_s[0]
+    g_d = flat(sz.value_and_grad(params, errors, 15 * rz.DEG, sz.Metric("rms")).errors)
     assert np.linalg.norm(g_s - g_d) < 0.02 * np.linalg.norm(g_d)
 
 
