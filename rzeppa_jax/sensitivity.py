@@ -55,13 +55,6 @@ GRADIENT_SETTINGS = SolverSettings(
 )
 
 
-def _safe_sqrt(x):
-    """sqrt with a finite (zero) derivative at 0 (double where): the RMS of an exactly
-    constant signal (beta = 0) has no direction to grow in."""
-    pos = x > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
-
-
 def metric_vector(r, samples_per_revolution: int, width):
     """Every metric of one revolution of r, as one vector: [rms, mean square, smooth
     peak-to-peak (softness ``width``), |c_1..12|, Re c_1..12, Im c_1..12]."""
@@ -69,9 +62,9 @@ def metric_vector(r, samples_per_revolution: int, width):
     c = metrics.order_components(r, samples_per_revolution, MAX_ORDER)[1:]
     re, im = jnp.real(c), jnp.imag(c)
     return jnp.concatenate([
-        jnp.stack([_safe_sqrt(jnp.mean((x - jnp.mean(x)) ** 2)), jnp.mean(x**2),
+        jnp.stack([metrics.safe_sqrt(jnp.mean((x - jnp.mean(x)) ** 2)), jnp.mean(x**2),
                    metrics.smooth_peak_to_peak(r, width)]),
-        _safe_sqrt(re**2 + im**2), re, im,
+        metrics.safe_sqrt(re**2 + im**2), re, im,
     ])
 
 

@@ -32,27 +32,6 @@ def base(params):
     return {c: sz.value_and_grad(params, rz.PAPER_CASES[c](), BETA, m) for c in CASES}
 
 
-@pytest.fixture(scope="module")
-def batched_rms(params):
-    """RMS of many error vectors in one vmapped forward program: the very function the
-    gradient program differentiates (the same constant-step simulation and metric).  Constant
-    steps run in lockstep, so a batch costs no more than its members (~0.25 s each here)."""
-    import jax
-
-    from rzeppa_jax.simulate import _simulate
-
-    settings = sz.GRADIENT_SETTINGS
-    spr = settings.samples_per_revolution
-    w = sz.Metric("rms").weights()
-
-    def one(x):
-        res = _simulate(params, sz._unflatten(x), BETA, settings)
-        return sz.metric_vector(res.irregularity[-spr - 1:], spr, 1e-6) @ w
-
-    f = jax.jit(jax.vmap(one))
-    return lambda xs: np.asarray(f(jnp.asarray(xs)))
-
-
 # Round-off noise of one evaluation of the RMS (experiments/forward_noise.py, second
 # differences along a line of 1e-13 m steps): 2.8e-17 (flatness), 3.7e-17 (radius), 1.8e-17
 # (inclination), 8e-14 .. 1.3e-12 of the value.  (Before the springs were evaluated at
@@ -68,53 +47,81 @@ def batched_rms(params):
 TAYLOR_START = {"flatness": 4e-6, "groove_radius": 4e-6, "groove_inclination": 1e-6}
 
 
-@pytest.mark.parametrize("case", CASES)
-def test_taylor_remainder_is_quadratic(base, batched_rms, case):
-    """|f(x + s d) - f(x) - s d . grad f| divides by 4 (within 20 %) at each of three halvings
-    of s, along a random direction d (one mm or deg per entry, normal), at the paper's three
-    error states: the gradient is the derivative of the very function evaluated, to second
-    order, in every direction at once."""
-    s0 = base[case]
-    x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
-    g = np.asarray(sz._flatten(s0.errors))
-    d = np.random.default_rng(1).standard_normal(30) * UNITS
-    eps = TAYLOR_START[case] * 0.5 ** np.arange(4)
-    f = batched_rms(np.concatenate([x0[None], x0 + eps[:, None] * d]))
-    rem = np.abs(f[1:] - f[0] - eps * (g @ d))
-    ratios = rem[:-1] / rem[1:]
-    print(f"\n{case}: remainders {rem}, ratios {ratios}")
-    assert np.all(np.abs(ratios - 4.0) < 0.8), ratios
-
-
 # Central-difference step per state [m or rad], from the measured trade-off
 # (experiments/fd_small_entries.py, Richardson from h and h/2; worst relative deviation of the
 # entries above 1e-4 of the largest at h = 5e-10 / 2e-9 / 1e-8; README "Sensitivities"):
 #   flatness     2.4e-4 / 4.8e-4 / 3.3e-3 (truncation)
 #   radius       1.2e-2 (round-off) / 2.7e-3 (round-off) / 5.6e-4 (round-off; the test's own
-#                runs gave 6.5e-4 and 7.3e-4), and 2.6e-4 at 2e-8, 3.3e-4 at 4e-8
+#                runs gave 6.5e-4 and 7.3e-4), and 2.6e-4 at 2e-8, 3.3e-4 at 4e-8 (this
+#                test at 2e-8 with the CLI's XLA flag, rzeppa_jax/_xla.py: 3.9e-4)
 #   inclination  4.5e-4 / 1.3e-4 / 4.1e-3 (truncation)
 # Truncation: under the flatness and inclination errors the metric curves on the ~50 nm scale
 # on which one ball unloads (above); round-off: ~1.5 x 3e-17 / h against entries down to 2e-5
 # per m or rad (the radius state's metric and gradient are 10x smaller and every ball stays
 # loaded, so there the step can be 10x longer).
 FD_STEP = {"flatness": 2e-9, "groove_radius": 2e-8, "groove_inclination": 2e-9}
+N_TAYLOR = 5  # f(x) and the four Taylor steps
+
+
+def _taylor_direction():
+    return np.random.default_rng(1).standard_normal(30) * UNITS
+
+
+def _taylor_steps(case):
+    return TAYLOR_START[case] * 0.5 ** np.arange(N_TAYLOR - 1)
+
+
+@pytest.fixture(scope="module")
+def perturbed(params):
+    """RMS at every point the Taylor and the finite-difference tests of a case need: x, the
+    four Taylor steps, then x +- h e_i and x +- h/2 e_i (i = 1..30), in one call of one
+    vmapped forward program (``sz.batched_metric``: the very function the gradient program
+    differentiates, the same constant-step simulation and metric).  The batch shape is part of
+    a compiled program, so one batch of 125 per case serves both tests with one compile.
+    Constant steps run in lockstep: a batch costs about 0.2 s per member here."""
+    f = sz.batched_metric(params, BETA)
+    cache = {}
+
+    def get(case):
+        if case not in cache:
+            x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
+            h = FD_STEP[case]
+            taylor = x0 + _taylor_steps(case)[:, None] * _taylor_direction()
+            fd = x0 + np.concatenate([np.eye(30) * hh * sign for hh in (h, h / 2)
+                                      for sign in (1, -1)])
+            cache[case] = np.asarray(f(jnp.asarray(np.concatenate([x0[None], taylor, fd]))))
+        return cache[case]
+
+    return get
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_every_gradient_entry_matches_central_differences(base, batched_rms, case):
+def test_taylor_remainder_is_quadratic(base, perturbed, case):
+    """|f(x + s d) - f(x) - s d . grad f| divides by 4 (within 20 %) at each of three halvings
+    of s, along a random direction d (one mm or deg per entry, normal), at the paper's three
+    error states: the gradient is the derivative of the very function evaluated, to second
+    order, in every direction at once."""
+    g = np.asarray(sz._flatten(base[case].errors))
+    d, eps = _taylor_direction(), _taylor_steps(case)
+    f = perturbed(case)[:N_TAYLOR]
+    rem = np.abs(f[1:] - f[0] - eps * (g @ d))
+    ratios = rem[:-1] / rem[1:]
+    print(f"\n{case}: remainders {rem}, ratios {ratios}")
+    assert np.all(np.abs(ratios - 4.0) < 0.8), ratios
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_every_gradient_entry_matches_central_differences(base, perturbed, case):
     """All 30 entries against central differences of the same metric: within 1e-3 relative,
     or 1e-9 absolute (per m or rad, the gradient's own units) where an entry is ~0.  Richardson
     extrapolation of central differences at h and h/2 (FD_STEP).  Measured: every entry within
     4.8e-4 (flatness), 1.3e-4 (inclination) relative, including the smallest, 1e-4 .. 1e-3 of
-    the largest; radius 2.6e-4 at its step (experiments/fd_small_entries.py; 6.5e-4 .. 7.3e-4
-    at 1e-8, where round-off limited).  The 120 perturbed runs go through one vmapped
-    program."""
-    s = base[case]
-    x0 = np.asarray(sz._flatten(rz.PAPER_CASES[case]()))
-    g = np.asarray(sz._flatten(s.errors))
+    the largest; radius 2.6e-4 .. 3.9e-4 at its step (experiments/fd_small_entries.py, and this
+    test with the CLI's XLA flag; 6.5e-4 .. 7.3e-4 at 1e-8, where round-off limited).  The
+    120 perturbed runs go through one vmapped program (the ``perturbed`` fixture)."""
+    g = np.asarray(sz._flatten(base[case].errors))
     h = FD_STEP[case]
-    steps = np.concatenate([np.eye(30) * hh * sign for hh in (h, h / 2) for sign in (1, -1)])
-    f = batched_rms(x0 + steps).reshape(2, 2, 30)
+    f = perturbed(case)[N_TAYLOR:].reshape(2, 2, 30)
     central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
     fd = (4 * central[1] - central[0]) / 3
     dev = np.abs(fd - g)
