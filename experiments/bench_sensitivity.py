@@ -2,14 +2,18 @@
 against a forward simulation and against central finite differences over all 30 errors, in
 the same run; and the reverse pass's memory for several checkpoint counts.
 
-    python experiments/bench_sensitivity.py [--repeats 3] [--checkpoints none,512,64]
+    python experiments/bench_sensitivity.py [--repeats 3] [--checkpoints none,max,64]
+        [--no-accuracy] [--xla-default]
 
 The paper's flatness error at 15 deg, ``sensitivity.GRADIENT_SETTINGS`` (Tsit5, 8448
 constant steps per revolution).  The forward run is the same simulation and metric without
 the gradient.  Finite differences: 60 forward runs (central, one pair per error), timed as
 one loop.  Memory: XLA's own accounting of the compiled program (``memory_analysis``:
 temporaries + arguments + outputs), which is the peak the reverse pass needs on top of the
-process.  Medians of ``--repeats`` runs after the compile run.
+process.  Medians of ``--repeats`` runs after the compile run.  ``--checkpoints``: "none"
+is diffrax's default (about sqrt(2 max_steps) stored states, each step recomputed at most
+once), "max" stores every step.  The XLA flag of the command line (rzeppa_jax/_xla.py) is set
+unless ``--xla-default``.
 """
 
 from __future__ import annotations
@@ -38,8 +42,14 @@ def _mib(compiled) -> float:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--checkpoints", default="none,64")
+    ap.add_argument("--checkpoints", default="none,max")
+    ap.add_argument("--no-accuracy", action="store_true",
+                    help="skip the comparison with the adaptive rtol-1e-10 reference")
+    ap.add_argument("--xla-default", action="store_true",
+                    help="leave XLA's CPU flags at their defaults")
     args = ap.parse_args()
+    if not args.xla_default:
+        print(f"XLA flag set: {rz.use_measured_cpu_flags()}", flush=True)
     params, beta, errors = rz.JointParams(), 15 * rz.DEG, rz.paper_flatness()
     base = sz.GRADIENT_SETTINGS
     w = sz.Metric("rms").weights()
@@ -61,7 +71,6 @@ def main():
     # Accuracy of the constant-step solution: the metric against adaptive Tsit5 at rtol 1e-10
     # (same start, same output grid), for the paper's three errors and errors 3-5x larger.
     ref = dataclasses.replace(base, fixed_steps=None, rtol=1e-10, atol=1e-10, max_steps=200_000)
-    ref_c = fwd.lower(errors, ref).compile()
     big = {
         "flatness 1 mm": rz.Errors(cage_flatness=jnp.array([1, -1, 0.5, 0, -0.5, 0.8]) * rz.MM),
         "radius 1 mm": rz.Errors(inner_groove_radius=jnp.array([1.0, 0, 0, 0, 0, 0]) * rz.MM),
@@ -69,7 +78,9 @@ def main():
             inner_groove_inclination=jnp.array([2.0, 0, 0, 0, 0, 0]) * rz.DEG),
     }
     accuracy = []
-    for name, e in {**{k: f() for k, f in rz.PAPER_CASES.items()}, **big}.items():
+    ref_c = None if args.no_accuracy else fwd.lower(errors, ref).compile()
+    for name, e in ({} if args.no_accuracy else
+                    {**{k: f() for k, f in rz.PAPER_CASES.items()}, **big}).items():
         a, b = float(fwd_c(e, base)), float(ref_c(e, ref))
         accuracy.append((name, a, b))
         print(f"accuracy {name}: RMS {a:.6e} (constant steps) vs {b:.6e} (rtol 1e-10): "
@@ -93,7 +104,7 @@ def main():
     rows = []
     design = sz.Design(params.groove_inclination, params.pressure_angle, jnp.asarray(beta))
     for ck in args.checkpoints.split(","):
-        k = None if ck == "none" else int(ck)
+        k = None if ck == "none" else base.max_steps if ck == "max" else int(ck)
         settings = dataclasses.replace(base, checkpoints=k)
         t0 = time.perf_counter()
         vg = sz._value_and_grad.lower(params, errors, design, settings, w, 1e-6).compile()
@@ -108,12 +119,12 @@ def main():
     print("| program | checkpoints | compile s | run s | x forward | x FD (60 runs) | memory MiB |")
     print("|---|---|---|---|---|---|---|")
     print(f"| forward (metric only) | - | {fwd_compile:.0f} | {fwd_t:.2f} | 1.00 | - | "
-          f"{_mib(fwd_c):.0f} |")
+          f"{_mib(fwd_c):.2f} |")
     print(f"| central differences, 30 errors | - | - | {fd_t:.1f} | {fd_t / fwd_t:.1f} | 1.00 | "
-          f"{_mib(fwd_c):.0f} |")
+          f"{_mib(fwd_c):.2f} |")
     for ck, comp, t, mem in rows:
         print(f"| value and gradient (30 errors + 3 design) | {ck} | {comp:.0f} | {t:.2f} | "
-              f"{t / fwd_t:.2f} | {t / fd_t:.3f} ({fd_t / t:.0f}x faster) | {mem:.0f} |")
+              f"{t / fwd_t:.2f} | {t / fd_t:.3f} ({fd_t / t:.0f}x faster) | {mem:.2f} |")
 
 
     print(f"\nConstant {base.fixed_steps} steps vs adaptive Tsit5 rtol 1e-10, RMS irregularity\n")

@@ -95,9 +95,11 @@ class SolverSettings(eqx.Module):
         critical, decaying by ~1e-7 per revolution at 1000 rpm) has died out.
     measure_revolutions, samples_per_revolution: the output grid (whole revolutions, uniform in
         the input angle, so order spectra are exact DFTs).
-    checkpoints: reverse-mode memory of ``diffrax.RecursiveCheckpointAdjoint``: None stores
-        every step up to ``max_steps`` (fastest, most memory); k stores k states and
-        recomputes the rest (see ``sensitivity`` and README for the measured trade-off).
+    checkpoints: reverse-mode memory of ``diffrax.RecursiveCheckpointAdjoint``: k stores k
+        states and recomputes the rest; ``max_steps`` stores every step (nothing
+        recomputed); None is diffrax's default, about sqrt(2 max_steps) states, so that each
+        step is recomputed at most once (see ``sensitivity`` and README for the measured
+        trade-off).
     fixed_steps: if set, that many constant steps per revolution instead of step-size
         control (rtol / atol then unused): the solution is then a smooth function of every
         input, so its reverse-mode gradient is the exact derivative of the very function
