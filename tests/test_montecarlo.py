@@ -65,8 +65,9 @@ def test_same_numbers_on_two_forced_host_devices(tmp_path, mc_reference):
         np.savez({str(tmp_path / "two.npz")!r}, xi=r.xi, ok=r.ok,
                  **{{k: v for k, v in r.samples.items()}})
     """)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
+    # the parent's XLA flags (the suite's CPU flag, tests/conftest.py) plus two host devices
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
     proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
                           text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
