@@ -140,13 +140,16 @@ def test_implicit_gradient_matches_finite_differences(qs_gradient, case):
 
 
 # slow: ~640 s in the default suite (the reverse-mode and implicit-gradient compiles it needs
-# on one worker) pushed the suite past 20 min; run with -m slow (passed in the stop-14 run)
+# on one worker) pushed the suite past 20 min; run with -m slow (passed by hand at stop 17,
+# 356 s alone)
 @pytest.mark.slow
 @pytest.mark.parametrize("case, scale", [("groove_radius", 1.0), ("groove_inclination", 0.1)])
 @pytest.mark.xdist_group("sensitivity")  # shares the one reverse-mode program
 def test_implicit_gradient_matches_dynamic_gradient(params, qs_gradient, case, scale):
-    """The same gradient through the time integration (reverse mode through diffeqsolve)
-    within 2 % (norm of the difference over the norm; measured 2.2e-3 and 8.0e-4), at 15 deg,
+    """The same gradient of the RMS irregularity through the time integration (reverse mode
+    through diffeqsolve) within 2 % (norm of the difference over the norm; measured 1.1e-3 and
+    4.2e-4; of the mean square, before the allocation's program replaced the test's own,
+    2.2e-3 and 8.0e-4), at 15 deg,
     where every ball stays loaded (asserted: the lightest ball-groove load above 2 N).
 
     Where a ball unloads completely the two paths' gradients differ, and must: under the
@@ -164,7 +167,9 @@ def test_implicit_gradient_matches_dynamic_gradient(params, qs_gradient, case, s
 
     g_s = g_s[0]
     g_d = flat(sz.value_and_grad(params, errors, 15 * rz.DEG, sz.Metric("rms")).errors)
-    assert np.linalg.norm(g_s - g_d) < 0.02 * np.linalg.norm(g_d)
+    rel = np.linalg.norm(g_s - g_d) / np.linalg.norm(g_d)
+    print(f"\n{case} x {scale}: |g_qs - g_dyn| / |g_dyn| = {rel:.2e}")
+    assert rel < 0.02
 
 
 # ----------------------------------------------------------------------------- failure
