@@ -28,14 +28,6 @@ FLAG = f"--{FLAG_NAME}=false"
 MIN_JAXLIB = (0, 10)
 
 
-def _version(v: str) -> tuple[int, ...]:
-    out = []
-    for part in v.split(".")[:2]:
-        digits = "".join(ch for ch in part if ch.isdigit())
-        out.append(int(digits) if digits else 0)
-    return tuple(out)
-
-
 def use_measured_cpu_flags(environ=None) -> bool:
     """Add ``FLAG`` to ``XLA_FLAGS`` in ``environ`` (default ``os.environ``) unless it
     already names the flag or jaxlib is older than ``MIN_JAXLIB``.  Returns whether the flag
@@ -44,9 +36,9 @@ def use_measured_cpu_flags(environ=None) -> bool:
     current = environ.get("XLA_FLAGS", "")
     if FLAG_NAME in current:
         return FLAG in current.split()
-    import jaxlib
+    from jaxlib import version
 
-    if _version(jaxlib.__version__) < MIN_JAXLIB:
+    if getattr(version, "__version_info__", (0,)) < MIN_JAXLIB:
         return False
     environ["XLA_FLAGS"] = f"{current} {FLAG}".strip()  # child processes get it too
     try:

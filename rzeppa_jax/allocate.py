@@ -430,13 +430,11 @@ class Variables(eqx.Module):
 def metric_vector(r, samples_per_revolution: int):
     """Every allocation metric of the irregularity r, in ``ALLOC_METRICS`` order:
     [peak-to-peak, RMS, |c_1|, |c_2|] (dimensionless)."""
-    x = metrics._periodic(r)
     c = metrics.order_components(r, samples_per_revolution, 2)[1:]
-    # zero-safe square root and modulus: a row of weight 0 must not turn the gradient into
+    # zero-safe RMS and modulus: a row of weight 0 must not turn the gradient into
     # 0 * inf = NaN where it vanishes (the RMS at beta = 0, an order the errors do not excite)
     nz = c != 0
-    return jnp.concatenate([jnp.stack([jnp.max(x) - jnp.min(x),
-                                       metrics.safe_sqrt(jnp.mean((x - jnp.mean(x)) ** 2))]),
+    return jnp.concatenate([jnp.stack([metrics.peak_to_peak(r), metrics.rms(r)]),
                             jnp.where(nz, jnp.abs(jnp.where(nz, c, 1.0)), 0.0)])
 
 

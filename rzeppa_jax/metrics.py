@@ -80,9 +80,10 @@ def safe_sqrt(x):
 
 
 def rms(signal):
-    """Root mean square about the mean over whole revolutions."""
+    """Root mean square about the mean over whole revolutions (zero-safe: a finite
+    derivative also for an exactly constant signal)."""
     x = _periodic(signal)
-    return jnp.sqrt(jnp.mean((x - jnp.mean(x)) ** 2))
+    return safe_sqrt(jnp.mean((x - jnp.mean(x)) ** 2))
 
 
 def mean_square(signal):

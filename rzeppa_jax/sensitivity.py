@@ -58,11 +58,10 @@ GRADIENT_SETTINGS = SolverSettings(
 def metric_vector(r, samples_per_revolution: int, width):
     """Every metric of one revolution of r, as one vector: [rms, mean square, smooth
     peak-to-peak (softness ``width``), |c_1..12|, Re c_1..12, Im c_1..12]."""
-    x = r[:-1]
     c = metrics.order_components(r, samples_per_revolution, MAX_ORDER)[1:]
     re, im = jnp.real(c), jnp.imag(c)
     return jnp.concatenate([
-        jnp.stack([metrics.safe_sqrt(jnp.mean((x - jnp.mean(x)) ** 2)), jnp.mean(x**2),
+        jnp.stack([metrics.rms(r), metrics.mean_square(r),
                    metrics.smooth_peak_to_peak(r, width)]),
         metrics.safe_sqrt(re**2 + im**2), re, im,
     ])
