@@ -37,7 +37,7 @@ def run(beta_deg: float, inertial: bool) -> dict:
             "rms": float(metrics.rms(r)),
             "peak_to_peak": float(metrics.peak_to_peak(r)),
             "orders": np.asarray(metrics.order_amplitudes(r, spr, 12)).tolist(),
-            "peak_contact_force_N": float(np.max(study.contact_forces_per_ball(res.obs))),
+            "peak_contact_force_N": float(np.max(study.contact_forces_per_ball(params.contact, res.obs))),
         }
         if hasattr(study, "pressure_record"):
             rec.update(study.pressure_record(params, res.obs))

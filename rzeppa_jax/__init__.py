@@ -12,7 +12,8 @@ from .allocate import AllocationProblem as AllocationProblem
 from .allocate import CostModel as CostModel
 from .allocate import InfeasibleTarget as InfeasibleTarget
 from .allocate import OptimiserSettings as OptimiserSettings
-from .dynamics import Observables as Observables
+from .contact import AbstractContactModel as AbstractContactModel
+from .observables import Observables as Observables
 from .errors import PAPER_CASES as PAPER_CASES
 from .errors import Errors as Errors
 from .errors import paper_flatness as paper_flatness
@@ -29,8 +30,11 @@ from .params import ClearanceContact as ClearanceContact
 from .params import JointParams as JointParams
 from .quasistatic import QuasiStaticSettings as QuasiStaticSettings
 from .quasistatic import equilibrium as equilibrium
-from .quasistatic import quasistatic as quasistatic
+from .simulate import RESULTS as RESULTS
+from .simulate import Dynamic as Dynamic
 from .simulate import Method as Method
+from .simulate import QuasiStatic as QuasiStatic
+from .simulate import quasistatic as quasistatic
 from .simulate import SimulationError as SimulationError
 from .simulate import SimulationResult as SimulationResult
 from .simulate import SolverSettings as SolverSettings

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .allocate import ALLOC_METRICS
 from .errors import FIELDS as ERROR_FIELDS
 from .errors import N_BALLS, PAPER_CASES, Errors
 from .params import _RANGES, DEG, MM, RPM, CageSupport, ClearanceContact, JointParams, PaperContact
@@ -111,7 +112,7 @@ ALLOCATION_KEYS = {
     "target_pct": (float, 0.1, "target irregularity [%] at the percentile, > 0"),
     "percentile": (float, 99.0, "percentile of the joints that must meet it, (0, 100)"),
     "betas_deg": (list, [5.0, 10.0, 15.0], "articulation angles [deg] that must all meet it"),
-    "metric": (str, "peak_to_peak", "peak_to_peak | rms | order_1 | order_2"),
+    "metric": (str, "peak_to_peak", " | ".join(ALLOC_METRICS)),
     "fields": (list, list(TOLERANCE_KEYS), "the tolerances allocated (others: made exactly)"),
     "per_groove": (bool, False, "one tolerance per window / groove instead of one per type"),
     "cost": (str, "reciprocal", "cost model: reciprocal (a + b/t) | exponential (a + b exp(-m t))"),
@@ -182,22 +183,8 @@ def _check_unknown(raw: dict):
                 )
 
 
-def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
-    """Validate a config dict (as read from TOML) with flag overrides {section: {key: v}}."""
-    raw = {} if raw is None else raw
-    if not isinstance(raw, dict):
-        raise ConfigError(f"configuration must be a table, got {type(raw).__name__}")
-    merged = {s: dict(raw.get(s, {}) or {}) if isinstance(raw.get(s, {}), dict) else raw[s]
-              for s in raw}
-    for s, body in (overrides or {}).items():
-        merged.setdefault(s, {})
-        merged[s].update({k: v for k, v in body.items() if v is not None})
-    _check_unknown(merged)
-    joint = merged.get("joint", {})
-    errs = merged.get("errors", {})
-    solver = merged.get("solver", {})
-
-    # --- joint
+def _joint(joint: dict, contact_body: dict):
+    """[joint] and [contact] -> (JointParams, resolved dict in engineering units)."""
     kwargs, resolved_joint = {}, {}
     for key, (field, fac, unit, default) in JOINT_KEYS.items():
         v = _number("joint", key, joint.get(key, default))
@@ -216,11 +203,12 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
     support = _choice("joint", "cage_support", joint.get("cage_support", "free"),
                       [c.value for c in CageSupport])
     resolved_joint["cage_support"] = support
-    contact, resolved_contact = _contact(merged.get("contact", {}))
+    contact, resolved_contact = _contact(contact_body)
     try:
         params = JointParams(**kwargs, cage_support=CageSupport(support), contact=contact)
     except ValueError as e:
         raise ConfigError(f"[joint] {e}") from None
+    resolved_joint["contact"] = resolved_contact  # (moved to its own section by resolve)
     beta_deg = resolved_joint["articulation_deg"]
     gamma2 = 2.0 * resolved_joint["groove_inclination_deg"]
     if not 0.0 <= beta_deg < gamma2:
@@ -228,8 +216,12 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
             f"[joint] articulation_deg = {beta_deg:g} is out of range; allowed [0, {gamma2:g}) "
             "deg (2 x groove_inclination_deg: there the grooves become tangent)"
         )
+    return params, resolved_joint
 
-    # --- errors: optional preset case, then explicit arrays override it
+
+def _errors(errs: dict):
+    """[errors] -> (Errors, resolved dict, case name): an optional preset case, then
+    explicit arrays override it."""
     case = _choice("errors", "case", errs.get("case", "ideal"), list(PAPER_CASES))
     base = PAPER_CASES[case]()
     values, resolved_err = {}, {"case": case}
@@ -254,8 +246,11 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
     errors = Errors(**{f: values[f] for f in ERROR_FIELDS})
     if case != "ideal" and any(k in errs for k in ERROR_KEYS):
         case = "custom"
+    return errors, resolved_err, case
 
-    # --- solver: the method picks the settings object (dynamic or quasi-static)
+
+def _solver(solver: dict):
+    """[solver] -> (solution path object, resolved dict): the method picks the path."""
     method = _choice("solver", "method", solver.get("method", Method.DYNAMIC.value), METHODS)
     dyn, qs = SolverSettings(), QuasiStaticSettings()
     resolved_solver = {"method": method}
@@ -294,9 +289,31 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
         settings = dyn_settings if method == "dynamic" else QuasiStaticSettings(**qkw)
     except ValueError as e:
         raise ConfigError(f"[solver] {e}") from None
+    return settings, resolved_solver
 
+
+def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
+    """Validate a config dict (as read from TOML) with flag overrides {section: {key: v}}."""
+    raw = {} if raw is None else raw
+    if not isinstance(raw, dict):
+        raise ConfigError(f"configuration must be a table, got {type(raw).__name__}")
+    merged = {s: dict(raw.get(s, {}) or {}) if isinstance(raw.get(s, {}), dict) else raw[s]
+              for s in raw}
+    for s, body in (overrides or {}).items():
+        merged.setdefault(s, {})
+        merged[s].update({k: v for k, v in body.items() if v is not None})
+    _check_unknown(merged)
+    joint = merged.get("joint", {})
+    errs = merged.get("errors", {})
+    solver = merged.get("solver", {})
+
+    params, resolved_joint = _joint(joint, merged.get("contact", {}))
+    beta_deg = resolved_joint["articulation_deg"]
+    errors, resolved_err, case = _errors(errs)
+    settings, resolved_solver = _solver(solver)
     tolerances, resolved_tol = _tolerances(merged.get("tolerances", {}))
     allocation = _allocation(merged.get("allocation", {}))
+    resolved_contact = resolved_joint.pop("contact")
     resolved = {"joint": resolved_joint, "contact": resolved_contact,
                 "errors": resolved_err, "solver": resolved_solver,
                 "tolerances": resolved_tol, "allocation": allocation}
@@ -427,78 +444,3 @@ def load(path: str | Path | None, overrides: dict | None = None) -> Study:
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"config file {str(path)!r} is not valid TOML: {e}") from None
     return resolve(raw, overrides)
-
-
-def template() -> str:
-    """A commented TOML template holding every parameter with its unit and default."""
-    lines = ["# rzeppa_jax study configuration (engineering units; SI inside)", "", "[joint]"]
-    for key, (_, _, unit, default) in JOINT_KEYS.items():
-        lines.append(f"{key} = {default!r:<10} # [{unit}] {JOINT_DOC[key]}")
-    lines.append(f'cage_support = "free"      # {JOINT_DOC["cage_support"]}')
-    lines += ["", "[contact]", f'model = "paper"            # {CONTACT_DOC["model"]}']
-    cdef = ClearanceContact()
-    for key, (field, fac, unit, _, _) in CONTACT_KEYS.items():
-        v = getattr(cdef, field) / fac
-        lines.append(f"# {key} = {v:<8g} # [{unit}] {CONTACT_DOC[key]}")
-    lines += [
-        "",
-        "[errors]",
-        '# case = "flatness"   # preset: ideal | flatness | groove_radius | groove_inclination',
-        "# one value per cage window / groove j = 0..5 (at j x 60 deg); explicit lists override",
-    ]
-    for key, (_, _, unit, limit) in ERROR_KEYS.items():
-        lines.append(f"{key} = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # [{unit}], |value| <= {limit:g}")
-    d, q = SolverSettings(), QuasiStaticSettings()
-    values = {"method": "dynamic", "integrator": d.solver, "inertial": q.inertial}
-    notes = {
-        "method": "dynamic (time integration) | quasistatic (equilibrium sweep, ~50x faster)",
-        "integrator": f"dynamic: {' | '.join(sorted(SOLVERS))}",
-        "rtol": "dynamic: step-size control (state in 1 urad units)",
-        "samples_per_revolution": f"output grid (default {d.samples_per_revolution} dynamic, "
-        f"{q.samples_per_revolution} quasistatic)",
-        "inertial": "quasistatic: include the inertial loads of steady rotation",
-    }
-    lines += [
-        "",
-        "[tolerances]",
-        "# Monte Carlo / allocation: half-width t of each error type (one number for all six",
-        "# windows / grooves, or a list of six); uniform in [-t, t], or normal with t = 3 sigma",
-        'distribution = "uniform"         # uniform | normal',
-    ]
-    for key, (default, limit) in TOLERANCE_KEYS.items():
-        unit = key.rsplit("_", 1)[1]
-        lines.append(f"{key} = {default!r:<10} # [{unit}] half-width, 0 .. {limit:g}")
-    lines += [
-        "",
-        "[allocation]",
-        "# rzeppa allocate: the cheapest tolerances meeting the target (flags override these)",
-    ]
-    for key, (_, default, what) in ALLOCATION_KEYS.items():
-        if default is None:
-            text = f"# {key} = 0.9"
-        elif isinstance(default, bool):
-            text = f"{key} = {str(default).lower()}"
-        elif isinstance(default, str):
-            text = f'{key} = "{default}"'
-        elif isinstance(default, list) and default and isinstance(default[0], str):
-            text = f"{key} = [" + ", ".join(f'"{x}"' for x in default) + "]"
-        else:
-            text = f"{key} = {default!r}"
-        lines.append(f"{text:<32} # {what}" if len(text) < 32 else f"{text}\n{'':<32} # {what}")
-    lines += [
-        "# [allocation.lower]   per tolerance: process limit (default 0.005 mm, 0.01 deg)",
-        "# cage_flatness_mm = 0.005",
-        "# [allocation.upper]   per tolerance: default ISO 2768-1 class v",
-        "# inner_groove_radius_mm = 1.5",
-        "# [allocation.cost_coefficients.cage_flatness_mm]   per feature, t in mm / deg;",
-        "# a = 0.5                                          illustrative defaults: a = 0.5,",
-        "# b = 0.1                                          b = 0.5 x the ISO m limit",
-        "# m = 5.0                                          (exponential only)",
-    ]
-    lines += ["", "[solver]"]
-    for key in SOLVER_KEYS:
-        v = values.get(key, getattr(d, key, None))
-        text = f"{key} = {str(v).lower()}" if isinstance(v, bool) else (
-            f'{key} = "{v}"' if isinstance(v, str) else f"{key} = {v!r}")
-        lines.append(f"{text:<32} # {notes[key]}" if key in notes else text)
-    return "\n".join(lines) + "\n"

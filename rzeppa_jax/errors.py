@@ -13,7 +13,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from . import _x64  # noqa: F401
-from .params import DEG, MM
+from .units import DEG, MM
 
 N_BALLS = 6
 

@@ -9,7 +9,10 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .errors import N_BALLS, Errors
-from .params import JointParams
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # annotations only: geometry sits below params
+    from .params import JointParams
 
 # numpy, not jnp: a jnp constant at import would start the JAX backend (and fix its flags)
 E_Z = np.array([0.0, 0.0, 1.0])

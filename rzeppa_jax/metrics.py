@@ -96,6 +96,35 @@ def mean(signal):
     return jnp.mean(_periodic(signal), axis=0)
 
 
+def _safe_abs(c):
+    """|c| with a finite (zero) derivative where c = 0: a metric of zero weight, or an order
+    the errors do not excite, must not turn a gradient into 0 * inf = NaN."""
+    nz = c != 0
+    return jnp.where(nz, jnp.abs(jnp.where(nz, c, 1.0)), 0.0)
+
+
+def _order(k):
+    return lambda r, spr: _safe_abs(order_components(r, spr, k)[k])
+
+
+# The one definition of each named irregularity metric of one revolution of r (n + 1
+# samples, both ends; dimensionless): Monte Carlo, allocation and the command line's choices
+# all read this table.
+NAMED = {
+    "peak_to_peak": lambda r, spr: peak_to_peak(r),
+    "rms": lambda r, spr: rms(r),
+    "mean_square": lambda r, spr: mean_square(r),
+    "max_abs": lambda r, spr: jnp.max(jnp.abs(_periodic(r))),
+    "order_1": _order(1),
+    "order_2": _order(2),
+}
+
+
+def metric_vector(r, samples_per_revolution: int, names):
+    """The named metrics ``names`` (keys of ``NAMED``) of r, stacked in that order."""
+    return jnp.stack([NAMED[k](r, samples_per_revolution) for k in names])
+
+
 def inplane_moments(result):
     """Bearing moments on each ring in the plane of the two axes, perpendicular to the ring's
     own axis: inner M . e_x, outer M . R_y(beta) e_x.  Global statics makes their means

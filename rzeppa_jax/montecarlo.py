@@ -23,19 +23,18 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-import sys
 from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm import tqdm
-import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import _io, metrics
+from . import progress as _progress
 from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
+from .kinematics import make_model
 from .params import DEG, MM, JointParams
 
 DISTRIBUTIONS = ("uniform", "normal")
@@ -156,38 +155,18 @@ class ToleranceSpec(eqx.Module):
 
 # ----------------------------------------------------------------------------- evaluation
 def signal_metrics(r, samples_per_revolution: int) -> dict:
-    """Per-sample irregularity metrics (dimensionless; % only at the edges)."""
-    c = metrics.order_components(r, samples_per_revolution, MAX_ORDER)
-    return {
-        "peak_to_peak": metrics.peak_to_peak(r),
-        "rms": metrics.rms(r),
-        "max_abs": jnp.max(jnp.abs(r[:-1])),
-        "order_1": jnp.abs(c[1]),
-        "order_2": jnp.abs(c[2]),
-        "orders": jnp.abs(c),
-    }
+    """Per-sample irregularity metrics (dimensionless; % only at the edges): the named ones of
+    ``METRICS`` (``metrics.NAMED``) and the order amplitudes 0..12."""
+    out = {k: metrics.NAMED[k](r, samples_per_revolution) for k in METRICS}
+    out["orders"] = jnp.abs(metrics.order_components(r, samples_per_revolution, MAX_ORDER))
+    return out
 
 
 def _one_sample(params, errors, beta, settings):
-    from .quasistatic import QuasiStaticSettings, irregularity
-    from .simulate import simulate
-
-    if isinstance(settings, QuasiStaticSettings):
-        r, result = irregularity(params, errors, beta, settings)
-        ok = result == optx.RESULTS.successful
-        spr = settings.samples_per_revolution
-    else:
-        import diffrax
-
-        res = simulate(params, errors, beta, settings, throw=False)
-        r = res.irregularity[-settings.samples_per_revolution - 1 :]
-        ok = (res.solver_result == diffrax.RESULTS.successful) & (
-            res.equilibrium_result == optx.RESULTS.successful
-        )
-        spr = settings.samples_per_revolution
-    out = signal_metrics(r, spr)
-    ok = ok & jnp.all(jnp.isfinite(r))
-    out["ok"] = ok
+    """One joint's metrics on the solution path ``settings`` (its lean ``irregularity``)."""
+    r, ok = settings.irregularity(make_model(params, errors, beta))
+    out = signal_metrics(r, settings.samples_per_revolution)
+    out["ok"] = ok & jnp.all(jnp.isfinite(r))
     return out
 
 
@@ -367,6 +346,50 @@ def _write_npz(path: Path, **arrays):
     _io.savez(path, **arrays)  # atomic: a killed run never leaves a half-written chunk
 
 
+def _check_request(spec, n, chunk_size, metric) -> None:
+    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"number of samples n = {n!r}; allowed: an integer >= 1")
+    if not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"chunk_size = {chunk_size!r}; allowed: an integer >= 1")
+    if metric not in METRICS:
+        raise ValueError(f"metric = {metric!r}; allowed: {', '.join(METRICS)}")
+    if not spec.active:
+        raise ValueError("the tolerance specification has no active tolerance (all zero)")
+
+
+def _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks, chunk_dir,
+                max_chunks, progress) -> list[dict]:
+    """Every chunk's per-sample outputs: read where stored, else evaluated (and stored)."""
+    evaluate = None
+    parts, new = [], 0
+    # a bar with the time left, in a terminal only (quiet in logs); the first new chunk's
+    # time is mostly compilation, which tqdm's smoothed rate soon forgets
+    stored = set() if chunk_dir is None else {
+        c for c in range(n_chunks) if (chunk_dir / f"chunk_{c:05d}.npz").exists()}
+    bar = _progress.bar(n_chunks, "  Monte Carlo", "chunk", progress, initial=len(stored),
+                        smoothing=0.1)
+    for c in range(n_chunks):
+        path = None if chunk_dir is None else chunk_dir / f"chunk_{c:05d}.npz"
+        if c in stored:
+            with np.load(path) as z:
+                parts.append({k: z[k] for k in z.files})
+            continue
+        if max_chunks is not None and new >= max_chunks:
+            break
+        if evaluate is None:
+            evaluate = make_evaluator(spec, params, beta, settings, devices)
+        idx = np.arange(c * chunk, (c + 1) * chunk)
+        out = evaluate(key, idx)
+        out["index"] = idx
+        if path is not None:
+            _write_npz(path, **out)
+        parts.append(out)
+        new += 1
+        bar.update(1)
+    bar.close()
+    return parts
+
+
 def monte_carlo(
     spec: ToleranceSpec,
     n: int,
@@ -401,14 +424,7 @@ def monte_carlo(
     from .quasistatic import QuasiStaticSettings
     from .simulate import check_beta
 
-    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
-        raise ValueError(f"number of samples n = {n!r}; allowed: an integer >= 1")
-    if not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
-        raise ValueError(f"chunk_size = {chunk_size!r}; allowed: an integer >= 1")
-    if metric not in METRICS:
-        raise ValueError(f"metric = {metric!r}; allowed: {', '.join(METRICS)}")
-    if not spec.active:
-        raise ValueError("the tolerance specification has no active tolerance (all zero)")
+    _check_request(spec, n, chunk_size, metric)
     params = JointParams() if params is None else params
     settings = QuasiStaticSettings() if settings is None else settings
     check_beta(beta, params)
@@ -424,33 +440,8 @@ def monte_carlo(
         chunk_dir = Path(out_dir) / "chunks"
         _io.claim(chunk_dir, manifest, resume, "chunks of an earlier run", "run")
 
-    evaluate = None
-    parts, new = [], 0
-    # a bar with the time left, in a terminal only (quiet in logs); the first new chunk's
-    # time is mostly compilation, which tqdm's smoothed rate soon forgets
-    stored = set() if chunk_dir is None else {
-        c for c in range(n_chunks) if (chunk_dir / f"chunk_{c:05d}.npz").exists()}
-    bar = tqdm(total=n_chunks, initial=len(stored), unit="chunk", desc="  Monte Carlo",
-               file=sys.stderr, disable=not (progress and sys.stderr.isatty()), smoothing=0.1)
-    for c in range(n_chunks):
-        path = None if chunk_dir is None else chunk_dir / f"chunk_{c:05d}.npz"
-        if c in stored:
-            with np.load(path) as z:
-                parts.append({k: z[k] for k in z.files})
-            continue
-        if max_chunks is not None and new >= max_chunks:
-            break
-        if evaluate is None:
-            evaluate = make_evaluator(spec, params, beta, settings, devices)
-        idx = np.arange(c * chunk, (c + 1) * chunk)
-        out = evaluate(key, idx)
-        out["index"] = idx
-        if path is not None:
-            _write_npz(path, **out)
-        parts.append(out)
-        new += 1
-        bar.update(1)
-    bar.close()
+    parts = _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks,
+                        chunk_dir, max_chunks, progress)
     if not parts:
         raise RuntimeError("no chunk was evaluated")
     cat = {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}

@@ -8,130 +8,20 @@ structure of the equations, not a value).
 
 from __future__ import annotations
 
-import enum
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
-import numpy as np
 
 from . import _x64  # noqa: F401  (float64 before any array is made)
+from ._checks import concrete as _concrete
+from .contact import AbstractContactModel, ClearanceContact, PaperContact
 from .contact_mechanics import HertzContact, point_contact
+from .kinematics import CageSupport
+from .units import DEG, MM, RPM
 
-RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
-DEG = math.pi / 180.0  # rad per degree
-MM = 1e-3  # m per mm
-
-
-class CageSupport(enum.Enum):
-    """How the cage is held (MODEL.md, "Bodies and frames" and "Known properties").
-
-    FREE: the cage is a rigid body centred at O, free to tilt about O (two tilt coordinates of
-      its unit normal ``m``; its spin about ``m`` is left out: with no friction nothing loads it).
-    BISECTOR: the cage normal is held on the bisector (homokinetic) plane normal; the tilt
-      coordinates are frozen at zero.  This is the variant the paper's 1x flatness finding may
-      come from.
-    """
-
-    FREE = "free"
-    BISECTOR = "bisector"
-
-
-class PaperContact(eqx.Module):
-    """The paper's connections (eqs 5-7): one two-sided Hertz spring per ball between its two
-    half-balls, which sit exactly on their groove medial circles, and a two-sided ball-cage
-    spring, all with zero clearance.  The reproduction default."""
-
-    name = "paper"
-
-    def peak_pressures(self, params, obs, sl=slice(None)):
-        """None: the paper's two-sided spring joins two half-balls held on their curves, a
-        connection with no contact geometry of its own, so it defines no contact pressure."""
-        return None
-
-
-class ClearanceContact(eqx.Module):
-    """One-sided flank and window contacts with clearance (beyond the paper; ``clearance``).
-
-    Each ball is one rigid body (its centre free in 3D, no half-balls).  Each groove has a
-    gothic-arch cross-section: two flanks, circular arcs of radius ``conformity * R_ball``,
-    that touch a ball centred on the medial circle at the pressure angle alpha; each flank is
-    a one-sided Hertz contact on its actual penetration, with the stiffness of elliptic Hertz
-    theory for its local curvatures (``JointParams.flank_contact``).  Each cage window has
-    two plane faces, one-sided (``JointParams.window_contact``).
-
-    radial_clearance: total radial play of a ball between the inner and outer tracks [m]
-        (a per-flank gap of radial_clearance cos(alpha) / 2).  Default 20 um: the order of the
-        radial play of automotive ball joints; Valentini gives none.
-    window_clearance: total axial play of a ball between the two faces of its window [m].
-        Default 10 um (windows are ground to a small play or a light press fit; no value in
-        the paper).
-    conformity: flank radius over ball radius.  Default 1.04: ball bearings use 1.03-1.06
-        (groove curvature ratio f = 0.515-0.53, Harris & Kotzalas, Rolling Bearing Analysis);
-        the joint's own value is not published in the paper.
-    regularising_stiffness: a linear spring [N/m] from each ball centre to each of its two
-        medial circles and to its window's mid-plane (forces between ball and ring or cage, so
-        global statics stay exact), critically damped.  It only matters where a ball (or the
-        cage) would otherwise float freely in its play (singular statics): 1e3 N/m is 1e-5 of
-        a loaded flank's stiffness (~1e8 N/m) and gives at most 0.3 N for a ball 0.3 mm off
-        its circles.
-    """
-
-    radial_clearance: float = 20e-6
-    window_clearance: float = 10e-6
-    conformity: float = 1.04
-    regularising_stiffness: float = 1e3
-    name = "clearance"
-
-    def peak_pressures(self, params, obs, sl=slice(None)) -> dict[str, np.ndarray]:
-        """Largest Hertz pressure p_0 = c_p F^(1/3) of each ball at each kind of its contacts,
-        over the samples ``sl`` of the observables ``obs`` [Pa]: ``inner_flank``,
-        ``outer_flank`` and ``cage_window``, (6,) each (the normal forces include the
-        dampers' in a dynamic run; a force below zero, a damper pulling at an opening
-        contact, carries no pressure)."""
-        flank = np.maximum(np.asarray(obs.flank_force)[sl], 0.0)  # (n, 6, 4)
-        window = np.abs(np.asarray(obs.ball_cage_force)[sl])  # one face at a time: play >= 0
-        coeff = {
-            "inner_flank": float(params.flank_contact(-1.0).pressure_coefficient),
-            "outer_flank": float(params.flank_contact(1.0).pressure_coefficient),
-            "cage_window": float(params.window_contact.pressure_coefficient),
-        }
-        force = {
-            "inner_flank": flank[..., :2].max(axis=(0, 2)),
-            "outer_flank": flank[..., 2:].max(axis=(0, 2)),
-            "cage_window": window.max(axis=0),
-        }
-        return {k: coeff[k] * np.cbrt(force[k]) for k in coeff}
-
-    def __check_init__(self):
-        checks = {
-            "radial_clearance": (0.0, 1e-3, "mm", 1e3, "[0, 1) mm"),
-            "window_clearance": (0.0, 1e-3, "mm", 1e3, "[0, 1) mm"),
-            "conformity": (1.0, 1.5, "", 1.0, "(1, 1.5)"),
-            "regularising_stiffness": (0.0, 1e8, "N/m", 1.0, "(0, 1e8) N/m"),
-        }
-        for name, (lo, hi, unit, fac, allowed) in checks.items():
-            v = _concrete(getattr(self, name))
-            if v is None:
-                continue
-            ok_lo = v >= lo if allowed.startswith("[") else v > lo
-            if not (math.isfinite(v) and ok_lo and v < hi):
-                raise ValueError(
-                    f"ClearanceContact.{name} = {v * fac:.6g}{(' ' + unit) if unit else ''} "
-                    f"is out of range; allowed {allowed}"
-                )
-
-
-def _concrete(x) -> float | None:
-    """The value of a scalar leaf if it is concrete (not traced by jit/grad/vmap), else None."""
-    if isinstance(x, jax.core.Tracer):
-        return None
-    arr = np.asarray(x)
-    if arr.shape != ():
-        return None
-    return float(arr)
-
+__all__ = ["JointParams", "CageSupport", "PaperContact", "ClearanceContact", "DEG", "MM", "RPM",
+           "critical_damping"]
 
 # name -> (lower, upper, lower_inclusive, unit for messages, SI-to-display factor)
 _RANGES = {
@@ -177,7 +67,7 @@ class JointParams(eqx.Module):
     cage_mass: float = 0.25  # [kg]
     damping_ratio: float = 0.05  # fraction of critical damping, eq. (8)
     cage_support: CageSupport = eqx.field(static=True, default=CageSupport.FREE)
-    contact: PaperContact | ClearanceContact = eqx.field(default_factory=PaperContact)
+    contact: AbstractContactModel = eqx.field(default_factory=PaperContact)
 
     def __check_init__(self):
         for name, (lo, hi, lo_incl, unit, fac) in _RANGES.items():
@@ -200,9 +90,10 @@ class JointParams(eqx.Module):
                 f"{rg * 1e3:.6g} mm: six balls on that circle overlap; allowed: ball_radius "
                 f"< groove_radius / 2 = {0.5 * rg * 1e3:.6g} mm"
             )
-        if not isinstance(self.contact, (PaperContact, ClearanceContact)):
+        if not isinstance(self.contact, AbstractContactModel):
             raise ValueError(
-                f"JointParams.contact = {self.contact!r}; allowed: PaperContact() or "
+                f"JointParams.contact = {self.contact!r}; allowed: a contact model "
+                "(rzeppa_jax.contact.AbstractContactModel), e.g. PaperContact() or "
                 "ClearanceContact(...)"
             )
         if not isinstance(self.cage_support, CageSupport):
@@ -272,11 +163,7 @@ class JointParams(eqx.Module):
         return _damping(self.k_ball_cage, self.nominal_ball_cage_load, self)
 
 
-    # --- clearance contact model (``ClearanceContact``) ----------------------------------
-    @property
-    def is_clearance(self) -> bool:
-        return isinstance(self.contact, ClearanceContact)
-
+    # --- the clearance contact model's contacts (``ClearanceContact``) -------------------
     @property
     def ball_mass(self):
         return 2.0 * self.half_ball_mass

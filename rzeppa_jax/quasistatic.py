@@ -25,6 +25,7 @@ singular there) and plain Newton may diverge, then converges quadratically.
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import diffrax
 import equinox as eqx
@@ -33,34 +34,27 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
-from . import clearance as _cl
-from .dynamics import (
-    CAGE,
-    TWIST,
-    Model,
-    make_model,
-    observe,
-    paper_deflections,
-    positions,
-    potential,
-    spring_forces,
-)
+from .dynamics import observe
 from .errors import Errors
-from .params import DEG, CageSupport, JointParams
-from .simulate import (
+from .kinematics import CAGE, TWIST, CageSupport, Model, make_model, static_forces
+from .params import JointParams
+from .state import (
     STATE_SCALE,
+    AbstractSolutionPath,
     SimulationResult,
-    _equilibrium_residual,
-    _kinematic_reference,
-    _residual_weights,
-    run_checked,
+    equilibrium_residual,
+    kinematic_reference,
+    path_derivative as _path_derivative,
+    residual_weights,
+    result_code,
     start_guess,
 )
 
 
-class QuasiStaticSettings(eqx.Module):
-    """Settings of the kineto-static path; passing it as ``settings`` to ``simulate`` selects
-    that path (``SolverSettings`` selects the time integration).
+class QuasiStaticSettings(AbstractSolutionPath):
+    """The kineto-static solution path (``QuasiStatic`` is the same class); passing it as
+    ``settings`` to ``simulate`` selects that path (``SolverSettings`` selects the time
+    integration).
 
     samples_per_revolution: input angles solved (uniform over one revolution; the result has
         one more sample, the first repeated one period later, like the dynamic path's grid).
@@ -102,12 +96,21 @@ class QuasiStaticSettings(eqx.Module):
         if self.max_steps < 2:
             raise ValueError(f"QuasiStaticSettings.max_steps = {self.max_steps} must be >= 2")
 
+    method: ClassVar[str] = "quasistatic"
+
+    def solve(self, model: Model) -> SimulationResult:
+        return _solve_sweep(model, self)
+
+    def irregularity(self, model: Model):
+        r, result = _irregularity(model, self)
+        return r, result == optx.RESULTS.successful
+
 
 # ----------------------------------------------------------------------------- residual
 def _force_scale(model: Model):
     """Mass-weighted accelerations in state units -> generalised forces [N m]."""
     omega = model.params.omega_in
-    return _residual_weights(model.params) * omega**2 * STATE_SCALE
+    return residual_weights(model.params) * omega**2 * STATE_SCALE
 
 
 def residual(z, theta, model: Model, inertial: bool = True):
@@ -119,25 +122,13 @@ def residual(z, theta, model: Model, inertial: bool = True):
     """
     p = model.params
     if inertial:
-        g = _equilibrium_residual(z, (model, theta)) * _force_scale(model)
+        g = equilibrium_residual(z, (model, theta)) * _force_scale(model)
     else:
-        qk, _, _ = _kinematic_reference(model, theta)
-        g = _static_forces(model, qk + STATE_SCALE * z, theta / p.omega_in, STATE_SCALE * z, qk)
+        qk, _, _ = kinematic_reference(model, theta)
+        g = static_forces(model, qk + STATE_SCALE * z, theta / p.omega_in, STATE_SCALE * z, qk)
     if p.cage_support is CageSupport.BISECTOR:
         g = g.at[CAGE].set(z[CAGE])
     return g
-
-
-def _static_forces(model: Model, q, t, dq=None, qk=None):
-    """Generalised forces of the springs and the resisting torque alone [N m] (dq = q - q_kin:
-    see ``dynamics.paper_deflections``)."""
-    x, vjp = jax.vjp(lambda q_: positions(model, q_, t), q)
-    if model.params.is_clearance:
-        f = jax.tree.map(jnp.negative, jax.grad(lambda x_: potential(model, *x_))(x))
-    else:
-        f = spring_forces(model, x[0], x[2], *paper_deflections(model, q, t, dq, qk))
-    gen = vjp(f)[0]
-    return gen.at[TWIST].add(-model.params.torque)
 
 
 def _solve(model: Model, theta, guess, settings: QuasiStaticSettings, solver, max_steps=None):
@@ -153,33 +144,31 @@ def _solve(model: Model, theta, guess, settings: QuasiStaticSettings, solver, ma
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
-def _trust_region(settings, model: Model | None = None):
+def _trust_region(model: Model):
     # globalisation only: loose tolerances, then Newton polishes (near the root a trust region
-    # at round-off level may cycle on rejected steps instead of terminating).  The clearance
-    # model's soft directions (clearance.NEWTON_ATOL) need a looser step test still.
-    if model is not None and model.params.is_clearance:
-        return optx.Dogleg(rtol=1e-6, atol=1e-2)
-    return optx.Dogleg(rtol=1e-6, atol=1e-4)
+    # at round-off level may cycle on rejected steps instead of terminating); a contact model
+    # with soft directions asks for a looser step test still (its SolverHints)
+    return optx.Dogleg(rtol=1e-6, atol=model.contact.hints.trust_region_atol)
 
 
 def _newton(settings, model: Model):
     # LU on the materialised 15 x 15 Jacobian: optimistix's default linear solver for the
     # function operator gave wild steps here (cond(G_z) ~ 1e2, yet 1e7-urad iterates)
     atol = settings.atol
-    if model.params.is_clearance:
-        atol = jnp.maximum(atol, _cl.NEWTON_ATOL)
+    floor = model.contact.hints.newton_atol
+    if floor is not None:
+        atol = jnp.maximum(atol, floor)
     return optx.Newton(rtol=settings.rtol, atol=atol, linear_solver=lx.LU())
 
 
 def _solve_one(model: Model, theta, settings: QuasiStaticSettings):
     """From the ideal kinematic configuration: trust region (robust where Hertz stiffness
     vanishes at zero deflection) to 1e-6 relative, then Newton to full precision."""
-    # the clearance model starts from balls seated in their play, where only the flank
-    # conformity holds them across their contact normals: the trust region needs 40-70 steps
-    # there (measured at 15 deg), against 10-25 for the paper's springs
-    steps = settings.max_steps * (4 if model.params.is_clearance else 1)
+    # a model may need more trust-region steps (SolverHints: the clearance model's balls start
+    # seated in their play, held across their contact normals by the conformity alone)
+    steps = settings.max_steps * model.contact.hints.trust_region_steps
     z, _, n1 = _solve(model, theta, start_guess(model, theta), settings,
-                      _trust_region(settings, model), steps)
+                      _trust_region(model), steps)
     # the trust region only has to bring Newton into its basin: the result is Newton's (a
     # trust region that stalls short of its own step test but leaves Newton converging has
     # found the root)
@@ -198,6 +187,7 @@ def _sweep(model: Model, settings: QuasiStaticSettings):
     n, c = settings.samples_per_revolution, settings.chains
     theta = (2.0 * math.pi / n) * jnp.arange(n).reshape(c, n // c)
     inertial = settings.inertial
+    hints = model.contact.hints
 
     def chain(th_c):
         z0, r0, n0 = _solve_one(model, th_c[0], settings)
@@ -206,13 +196,13 @@ def _sweep(model: Model, settings: QuasiStaticSettings):
         def step(carry, th):
             z, v, th_prev = carry
             guess = z + v * (th - th_prev)
-            if model.params.is_clearance:
+            if hints.continuation_trust_region:
                 # a contact that opens or closes between two angles (lift-off) can throw plain
                 # Newton off; the trust region from the predictor costs 2-5 steps more
-                guess, _, n0 = _solve(model, th, guess, settings,
-                                      _trust_region(settings, model), 4 * settings.max_steps)
+                guess, _, n0 = _solve(model, th, guess, settings, _trust_region(model),
+                                      hints.trust_region_steps * settings.max_steps)
             z1, r1, n1 = _solve(model, th, guess, settings, _newton(settings, model))
-            if model.params.is_clearance:
+            if hints.continuation_trust_region:
                 n1 = n1 + n0
             v1 = path_derivative(model, z1, th, inertial)
             return (z1, v1, th), (z1, v1, r1, n1)
@@ -256,13 +246,7 @@ def equilibrium(
 
 def path_derivative(model: Model, z, theta, inertial: bool = True):
     """dz*/dtheta along the equilibrium path: G_z z' = -G_theta (implicit function theorem)."""
-
-    def g(zz, th):
-        return residual(zz, th, model, inertial)
-
-    jac = lx.MatrixLinearOperator(jax.jacfwd(g)(z, theta))
-    g_theta = jax.jvp(lambda th: g(z, th), (theta,), (jnp.ones_like(theta),))[1]
-    return -lx.linear_solve(jac, g_theta, throw=False).value
+    return _path_derivative(lambda zz, th: residual(zz, th, model, inertial), z, theta)
 
 
 def irregularity(
@@ -273,7 +257,10 @@ def irregularity(
     error samples (Monte Carlo) and ``jax.grad`` (no bearing reactions or contact forces).
     Pure; no input checks (call ``check_beta`` outside jit)."""
     settings = QuasiStaticSettings() if settings is None else settings
-    model = make_model(params, errors, beta)
+    return _irregularity(make_model(params, errors, beta), settings)
+
+
+def _irregularity(model: Model, settings: QuasiStaticSettings):
     _, _, zvel, result, _ = _sweep(model, settings)
     r = STATE_SCALE * zvel[:, TWIST]
     first_failed = jnp.argmax(result != optx.RESULTS.successful)  # 0 if none failed
@@ -281,24 +268,17 @@ def irregularity(
 
 
 # ----------------------------------------------------------------------------- sweep
-@eqx.filter_jit
-def _quasistatic(params: JointParams, errors: Errors, beta, settings: QuasiStaticSettings):
-    # An angle outside [0, 2 gamma) (at 2 gamma the grooves are tangent) poisons the result
-    # with NaN, which ``SimulationResult.check`` reports; concrete angles never get here
-    # (``check_beta`` refuses them by name first).  Not ``eqx.error_if``: on CPU that is a
-    # host callback, and JAX's persistent compilation cache does not store a program with one.
-    beta = jnp.asarray(beta, dtype=jnp.float64)
-    beta = jnp.where((beta < 0) | (beta >= 2.0 * params.groove_inclination), jnp.nan, beta)
-    model = make_model(params, errors, beta)
+def _solve_sweep(model: Model, settings: QuasiStaticSettings) -> SimulationResult:
+    """The sweep and every output on it (``QuasiStaticSettings.solve``)."""
     n = settings.samples_per_revolution
     theta, z, zvel, result, steps = _sweep(model, settings)
     g = jax.vmap(lambda zz, th: residual(zz, th, model, settings.inertial))(z, theta)
     gnorm = jnp.max(jnp.abs(g), axis=-1)
 
-    omega = params.omega_in
+    omega = model.params.omega_in
 
     def obs_at(th, zp, zv):
-        qk, dqk, _ = _kinematic_reference(model, th)
+        qk, dqk, _ = kinematic_reference(model, th)
         q = qk + STATE_SCALE * zp
         qd = omega * (dqk + STATE_SCALE * zv)
         return observe(model, q, qd, th / omega, settings.inertial)
@@ -322,7 +302,7 @@ def _quasistatic(params: JointParams, errors: Errors, beta, settings: QuasiStati
     worst = jnp.where(jnp.any(failed), jnp.argmax(failed), jnp.argmax(gnorm))
     worst_result = jax.tree.map(lambda r: r[worst], result)
     return SimulationResult(
-        beta=beta,
+        beta=model.beta,
         t=theta_out / omega,
         theta_in=theta_out,
         irregularity=irregularity,
@@ -337,27 +317,7 @@ def _quasistatic(params: JointParams, errors: Errors, beta, settings: QuasiStati
         equilibrium_result=worst_result,
         samples_per_revolution=n,
         residual_theta=theta[worst],
-        method="quasistatic",
+        result=result_code(worst_result, diffrax.RESULTS.successful,
+                           jnp.all(jnp.isfinite(irregularity)), True),
+        method=settings.method,
     )
-
-
-def quasistatic(
-    params: JointParams | None = None,
-    errors: Errors | None = None,
-    beta=15.0 * DEG,
-    settings: QuasiStaticSettings | None = None,
-    *,
-    throw: bool = True,
-) -> SimulationResult:
-    """Kineto-static solution over one revolution, as a ``SimulationResult`` (same fields and
-    metrics as ``simulate``).  ``simulate(..., settings=QuasiStaticSettings())`` calls this.
-
-    The irregularity is d twist*/d theta by implicit differentiation at every angle; the
-    observables (bearing reactions, contact forces, powers) are evaluated on the equilibrium
-    path moving at its own rate dz*/dtheta, so dampers see the elastic rates as in the
-    dynamic solution (with ``inertial=False``: the pure statics, springs only).  With
-    ``throw`` (outside jit), an angle where the equilibrium does not
-    converge raises ``SimulationError`` naming the angle and the residual.
-    """
-    settings = QuasiStaticSettings() if settings is None else settings
-    return run_checked(_quasistatic, params, errors, beta, settings, throw)

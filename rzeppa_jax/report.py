@@ -257,6 +257,13 @@ def discussion(data: dict) -> list[str]:
             f"ball-groove loads range {rec['min_ball_groove_force_N']:.3g} .. "
             f"{rec['max_ball_groove_force_N']:.4g} N."
         )
+    return lines + _side_studies(sens)
+
+
+def _side_studies(sens: dict) -> list[str]:
+    """The discussion's lines on the side studies that ran (error size, pressure angle, cage
+    support, contact model, the flatness pattern)."""
+    lines = []
     if "error_scale" in sens:
         parts = [f"{c} p = {s['exponent']:.2f}" for c, s in sens["error_scale"].items()
                  if s["exponent"] is not None]

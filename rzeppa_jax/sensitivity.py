@@ -16,17 +16,16 @@ One compiled program serves every metric and every component: it returns the gra
 
 from __future__ import annotations
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 from . import metrics
 from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from .params import DEG, JointParams
 from .simulate import SimulationError, SolverSettings, check_beta
+from .state import raise_for
 from .simulate import _simulate as _simulate_program
 
 METRIC_KINDS = ("rms", "mean_square", "order", "smooth_peak_to_peak")
@@ -132,7 +131,8 @@ def _value_and_grad(params, errors, design, settings, weights, width):
         res = _simulate_program(_apply(params, d), e, d.beta, settings)
         m = metric_vector(_last_revolution(res, settings), settings.samples_per_revolution,
                           width)
-        return weights @ m, (m, res.solver_result, res.equilibrium_result, res.num_steps)
+        return weights @ m, (m, res.result, res.solver_result, res.equilibrium_result,
+                             res.num_steps, res.initial_residual)
 
     return eqx.filter_value_and_grad(f, has_aux=True)((errors, design))
 
@@ -160,19 +160,6 @@ class Sensitivity(eqx.Module):
         return out
 
 
-def _check(solver_result, eq_result, steps, context):
-    if not bool(eq_result == optx.RESULTS.successful):
-        raise SimulationError(
-            f"static equilibrium at t = 0 did not converge ({context}): "
-            f"{optx.RESULTS[eq_result]}"
-        )
-    if not bool(solver_result == diffrax.RESULTS.successful):
-        raise SimulationError(
-            f"time integration failed ({context}) after {int(steps)} steps: "
-            f"{diffrax.RESULTS[solver_result]}"
-        )
-
-
 def _run(params, errors, beta, weights, width, settings):
     params = JointParams() if params is None else params
     errors = Errors.zeros() if errors is None else errors
@@ -180,9 +167,10 @@ def _run(params, errors, beta, weights, width, settings):
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     params, errors, settings = jax.tree.map(f64, (params, errors, settings))
     design = Design(params.groove_inclination, params.pressure_angle, f64(beta))
-    (value, (mvec, sr, er, steps)), (g_err, g_des) = _value_and_grad(
+    (value, (mvec, code, sr, er, steps, res0)), (g_err, g_des) = _value_and_grad(
         params, errors, design, settings, f64(weights), f64(width))
-    _check(sr, er, steps, f"beta = {float(beta) / DEG:.4g} deg")
+    raise_for(code, f"beta = {float(beta) / DEG:.4g} deg", er, sr, steps=int(steps),
+              residual=float(res0))
     if not bool(jnp.all(jnp.isfinite(mvec))) or not all(
         bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves((g_err, g_des))
     ):

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 from typing import Callable
 
@@ -30,7 +29,9 @@ from .errors import (
     Errors,
     paper_flatness,
 )
-from .params import DEG, MM, CageSupport, ClearanceContact, JointParams, PaperContact
+from .contact import MODELS
+from .params import DEG, MM, CageSupport, JointParams
+from .progress import Log
 
 MAX_ORDER = 12
 ERROR_CASES = ("flatness", "groove_radius", "groove_inclination")
@@ -113,14 +114,6 @@ class StudyPlan:
             raise ValueError(f"error scales must be positive, got {self.error_scales}")
 
 
-def _clearance_dict(p: JointParams) -> dict:
-    c = p.contact
-    return {"radial_clearance_mm": float(c.radial_clearance) / MM,
-            "window_clearance_mm": float(c.window_clearance) / MM,
-            "conformity": float(c.conformity),
-            "regularising_stiffness_N_per_m": float(c.regularising_stiffness)}
-
-
 def _periodic(x):
     return np.asarray(x)[:-1]
 
@@ -159,12 +152,12 @@ def _intervals(mask, theta_deg) -> list[list[float]]:
     return out
 
 
-def contact_forces_per_ball(obs, sl=slice(None)) -> np.ndarray:
+def contact_forces_per_ball(contact, obs, sl=slice(None)) -> np.ndarray:
     """Largest normal contact force of each ball, groove or cage, over the samples ``sl``
-    (6,) [N]: the clearance model's flank forces, or the paper's ball-ball spring force
-    (eq. 6: the force on each of the ball's two groove contacts) and ball-cage force."""
-    groove = np.asarray(obs.flank_force if obs.flank_force is not None
-                        else np.asarray(obs.ball_groove_force)[..., None])[sl]
+    (6,) [N]: the contact model's groove contact forces (the clearance model's flanks, the
+    paper's ball-ball spring, eq. 6, on each of the ball's two groove contacts) and the
+    ball-cage force."""
+    groove = contact.groove_contact_forces(obs)[sl]
     cage = np.abs(np.asarray(obs.ball_cage_force)[sl])
     return np.maximum(groove.max(axis=(0, 2)), cage.max(axis=0))
 
@@ -178,13 +171,12 @@ def contact_record(result, params: JointParams) -> dict:
     sl = slice(-spr - 1, None)
     obs = result.obs
     cage = np.abs(np.asarray(obs.ball_cage_force)[sl])
-    per_ball = contact_forces_per_ball(obs, sl)
+    per_ball = contact_forces_per_ball(params.contact, obs, sl)
     torque = np.asarray(obs.ball_torque)[sl]
     theta = np.asarray(result.theta_in)[sl]
     theta_deg = (theta - theta[0]) / DEG
     inner = np.asarray(obs.ball_groove_force)[sl]  # force of the inner ring on the ball
-    f_groove_nom = float(params.nominal_flank_load if params.is_clearance
-                         else params.nominal_ball_groove_load)
+    f_groove_nom = float(params.contact.nominal_groove_load(params))
     f_cage_nom = float(params.nominal_ball_cage_load)
     return {
         "model": params.contact.name,
@@ -275,6 +267,138 @@ def dominant_order(orders) -> int:
 Simulator = Callable[[JointParams, Errors, float], object]
 
 
+class _Runner:
+    """Runs one case and records it, counting and (if ``progress``) reporting each run."""
+
+    def __init__(self, simulate_fn: Simulator, progress: bool):
+        self.simulate_fn, self.log, self.done = simulate_fn, Log(progress), 0
+
+    def __call__(self, p, e, beta_deg, label, fn=None):
+        t0 = time.perf_counter()
+        result = (self.simulate_fn if fn is None else fn)(p, e, beta_deg * DEG)
+        rec = record(result)
+        rec["contact"] = contact_record(result, p)
+        self.done += 1
+        self.log(f"  [{self.done:3d}] {label:<58s} {time.perf_counter() - t0:6.1f} s")
+        return rec
+
+
+def _strip(rec):
+    return {k: v for k, v in rec.items() if k != "trace"}
+
+
+def _beta_growth(out, plan: StudyPlan) -> dict:
+    """Measured exponent of the dominant order's growth over the non-zero angles."""
+    growth, ref_key = {}, f"{plan.reference_beta_deg:g}"
+    for case in ERROR_CASES:
+        bs = [b for b in plan.betas_deg if b > 0]
+        recs = out["cases"][case]["betas"]
+        k = dominant_order(recs[ref_key]["irregularity_pct"]["orders"])
+        amps = [recs[f"{b:g}"]["irregularity_pct"]["orders"][k] for b in bs]
+        growth[case] = {"order": k, "betas_deg": bs, "amplitude_pct": amps,
+                        "exponent": fit_exponent(bs, amps) if len(bs) > 1 else None}
+    return growth
+
+
+def _error_scale(run, out, plan: StudyPlan, params, errors) -> dict:
+    b_ref = plan.reference_beta_deg
+    scaling = {}
+    for case in ERROR_CASES:
+        recs = {}
+        for s in plan.error_scales:
+            if s == 1.0:
+                recs[f"{s:g}"] = _strip(out["cases"][case]["betas"][f"{b_ref:g}"])
+            else:
+                recs[f"{s:g}"] = _strip(run(params, scaled(errors[case], s), b_ref,
+                                            f"{case} x {s:g}, beta {b_ref:g} deg"))
+        k = dominant_order(recs["1"]["irregularity_pct"]["orders"]) if "1" in recs else 1
+        amps = [recs[f"{s:g}"]["irregularity_pct"]["orders"][k] for s in plan.error_scales]
+        scaling[case] = {"order": k, "scales": list(plan.error_scales), "runs": recs,
+                         "exponent": fit_exponent(plan.error_scales, amps)
+                         if len(plan.error_scales) > 1 else None}
+    return scaling
+
+
+def _pressure_angle(run, out, plan: StudyPlan, params, errors) -> dict:
+    b_ref, pa = plan.reference_beta_deg, {}
+    for case in CASES:
+        recs = {}
+        for a in plan.pressure_angles_deg:
+            if math.isclose(a * DEG, float(params.pressure_angle)):
+                recs[f"{a:g}"] = _strip(out["cases"][case]["betas"][f"{b_ref:g}"])
+            else:
+                p = dataclasses.replace(params, pressure_angle=a * DEG)
+                recs[f"{a:g}"] = _strip(
+                    run(p, errors[case], b_ref, f"{case}, pressure angle {a:g} deg"))
+        pa[case] = recs
+    return pa
+
+
+def _cage_support(run, out, plan: StudyPlan, params, errors) -> dict:
+    b_ref = plan.reference_beta_deg
+    other = (CageSupport.BISECTOR if params.cage_support is CageSupport.FREE
+             else CageSupport.FREE)
+    p_other = dataclasses.replace(params, cage_support=other)
+    return {case: {
+        params.cage_support.value: _strip(out["cases"][case]["betas"][f"{b_ref:g}"]),
+        other.value: _strip(run(p_other, errors[case], b_ref, f"{case}, cage {other.value}")),
+    } for case in CASES}
+
+
+def _contact_comparison(run, out, plan: StudyPlan, params, errors, contact_fn,
+                        contact_method) -> dict:
+    """The same cases at the same angles with the other contact model (the paper's springs
+    or the clearance model): irregularity, loads, peak contact forces, lift-off
+    (``contact_fn``, if given, runs both: the full dynamic study compares on the
+    quasi-static path, see README "Contact with clearance")."""
+    other = next(m() for name, m in MODELS.items() if name != params.contact.name)
+    p_other = dataclasses.replace(params, contact=other)
+    cmp: dict = {"models": [params.contact.name, other.name],
+                 "clearance": params.contact.describe() or other.describe(),
+                 "method": "same as the study" if contact_fn is None else contact_method,
+                 "cases": {}}
+    for case in CASES:
+        per_beta = {}
+        for b in [b for b in plan.betas_deg if b > 0]:
+            key = f"{b:g}"
+            label = f"{case}, beta {b:g} deg"
+            if contact_fn is None:
+                this = _strip(out["cases"][case]["betas"][key])
+                that = _strip(run(p_other, errors[case], b, f"{label}, {other.name} contact"))
+            else:
+                this = _strip(run(params, errors[case], b,
+                                  f"{label}, {params.contact.name} contact, {contact_method}",
+                                  contact_fn))
+                that = _strip(run(p_other, errors[case], b,
+                                  f"{label}, {other.name} contact, {contact_method}",
+                                  contact_fn))
+            per_beta[key] = {params.contact.name: this, other.name: that}
+        cmp["cases"][case] = per_beta
+    return cmp
+
+
+def _flatness_decomposition(run, plan: StudyPlan, params, errors) -> dict:
+    dec = {"pattern_mm": (np.asarray(errors["flatness"].cage_flatness) / MM).tolist()}
+    for n, e in flatness_components(errors["flatness"]).items():
+        rec = _strip(run(params, e, plan.reference_beta_deg,
+                         f"flatness pattern order n = {n} alone"))
+        rec["pattern_mm"] = (np.asarray(e.cage_flatness) / MM).tolist()
+        rec["pattern_amplitude_mm"] = float(np.max(np.abs(e.cage_flatness)) / MM)
+        dec[f"n={n}"] = rec
+    return dec
+
+
+def _flatness_seeds(run, plan: StudyPlan, params) -> dict:
+    seeds = {}
+    for i in range(plan.flatness_seeds):
+        seed = PAPER_FLATNESS_SEED + 1 + i
+        e = paper_flatness(jax.random.key(seed))
+        rec = _strip(run(params, e, plan.reference_beta_deg, f"flatness, seed {seed}"))
+        rec["pattern_mm"] = (np.asarray(e.cage_flatness) / MM).tolist()
+        seeds[str(seed)] = rec
+    return seeds
+
+
 def run_study(
     simulate_fn: Simulator,
     plan: StudyPlan = StudyPlan(),
@@ -293,19 +417,7 @@ def run_study(
     """
     params = JointParams() if params is None else params
     t_start = time.perf_counter()
-    n_done = [0]
-
-    def run(p, e, beta_deg, label, fn=simulate_fn):
-        t0 = time.perf_counter()
-        result = fn(p, e, beta_deg * DEG)
-        rec = record(result)
-        rec["contact"] = contact_record(result, p)
-        n_done[0] += 1
-        if progress:
-            print(f"  [{n_done[0]:3d}] {label:<58s} {time.perf_counter() - t0:6.1f} s",
-                  file=sys.stderr, flush=True)
-        return rec
-
+    run = _Runner(simulate_fn, progress)
     errors = {c: PAPER_CASES[c]() for c in CASES}
     out: dict = {"cases": {}, "paper": PAPER, "sensitivity": {}}
     for case in CASES:
@@ -313,128 +425,23 @@ def run_study(
         for b in plan.betas_deg:
             betas[f"{b:g}"] = run(params, errors[case], b, f"{case}, beta {b:g} deg")
         out["cases"][case] = {"errors": errors[case].to_engineering(), "betas": betas}
-
-    b_ref = plan.reference_beta_deg
-    ref_key = f"{b_ref:g}"
     sens = out["sensitivity"]
-    strip = lambda rec: {k: v for k, v in rec.items() if k != "trace"}  # noqa: E731
-
-    # growth with beta: measured exponent of the dominant order over the non-zero angles
-    growth = {}
-    for case in ERROR_CASES:
-        bs = [b for b in plan.betas_deg if b > 0]
-        recs = out["cases"][case]["betas"]
-        k = dominant_order(recs[ref_key]["irregularity_pct"]["orders"])
-        amps = [recs[f"{b:g}"]["irregularity_pct"]["orders"][k] for b in bs]
-        growth[case] = {
-            "order": k,
-            "betas_deg": bs,
-            "amplitude_pct": amps,
-            "exponent": fit_exponent(bs, amps) if len(bs) > 1 else None,
-        }
-    sens["beta_growth"] = growth
-
+    sens["beta_growth"] = _beta_growth(out, plan)
     if plan.error_scales:
-        scaling = {}
-        for case in ERROR_CASES:
-            recs = {}
-            for s in plan.error_scales:
-                if s == 1.0:
-                    recs[f"{s:g}"] = strip(out["cases"][case]["betas"][ref_key])
-                else:
-                    recs[f"{s:g}"] = strip(run(params, scaled(errors[case], s), b_ref,
-                                               f"{case} x {s:g}, beta {b_ref:g} deg"))
-            k = dominant_order(recs["1"]["irregularity_pct"]["orders"]) if "1" in recs else 1
-            amps = [recs[f"{s:g}"]["irregularity_pct"]["orders"][k] for s in plan.error_scales]
-            scaling[case] = {
-                "order": k,
-                "scales": list(plan.error_scales),
-                "runs": recs,
-                "exponent": fit_exponent(plan.error_scales, amps)
-                if len(plan.error_scales) > 1 else None,
-            }
-        sens["error_scale"] = scaling
-
+        sens["error_scale"] = _error_scale(run, out, plan, params, errors)
     if plan.pressure_angles_deg:
-        pa = {}
-        for case in CASES:
-            recs = {}
-            for a in plan.pressure_angles_deg:
-                if math.isclose(a * DEG, float(params.pressure_angle)):
-                    recs[f"{a:g}"] = strip(out["cases"][case]["betas"][ref_key])
-                else:
-                    p = dataclasses.replace(params, pressure_angle=a * DEG)
-                    recs[f"{a:g}"] = strip(
-                        run(p, errors[case], b_ref, f"{case}, pressure angle {a:g} deg")
-                    )
-            pa[case] = recs
-        sens["pressure_angle"] = pa
-
+        sens["pressure_angle"] = _pressure_angle(run, out, plan, params, errors)
     if plan.cage_support:
-        other = (CageSupport.BISECTOR if params.cage_support is CageSupport.FREE
-                 else CageSupport.FREE)
-        p_other = dataclasses.replace(params, cage_support=other)
-        cs = {}
-        for case in CASES:
-            cs[case] = {
-                params.cage_support.value: strip(out["cases"][case]["betas"][ref_key]),
-                other.value: strip(run(p_other, errors[case], b_ref,
-                                       f"{case}, cage {other.value}")),
-            }
-        sens["cage_support"] = cs
-
+        sens["cage_support"] = _cage_support(run, out, plan, params, errors)
     if plan.contact_comparison:
-        # the same cases at the same angles with the other contact model (the paper's springs
-        # or the clearance model): irregularity, loads, peak contact forces, lift-off
-        # (``contact_fn``, if given, runs both: the full dynamic study compares on the
-        # quasi-static path, see README "Contact with clearance")
-        other = PaperContact() if params.is_clearance else ClearanceContact()
-        p_other = dataclasses.replace(params, contact=other)
-        cmp: dict = {"models": [params.contact.name, other.name],
-                     "clearance": _clearance_dict(params if params.is_clearance else p_other),
-                     "method": "same as the study" if contact_fn is None else contact_method,
-                     "cases": {}}
-        for case in CASES:
-            per_beta = {}
-            for b in [b for b in plan.betas_deg if b > 0]:
-                key = f"{b:g}"
-                label = f"{case}, beta {b:g} deg"
-                if contact_fn is None:
-                    this = strip(out["cases"][case]["betas"][key])
-                    that = strip(run(p_other, errors[case], b, f"{label}, {other.name} contact"))
-                else:
-                    this = strip(run(params, errors[case], b,
-                                     f"{label}, {params.contact.name} contact, {contact_method}",
-                                     contact_fn))
-                    that = strip(run(p_other, errors[case], b,
-                                     f"{label}, {other.name} contact, {contact_method}",
-                                     contact_fn))
-                per_beta[key] = {params.contact.name: this, other.name: that}
-            cmp["cases"][case] = per_beta
-        sens["contact_model"] = cmp
-
+        sens["contact_model"] = _contact_comparison(run, out, plan, params, errors, contact_fn,
+                                                    contact_method)
     if plan.flatness_decomposition:
-        parts = flatness_components(errors["flatness"])
-        dec = {"pattern_mm": (np.asarray(errors["flatness"].cage_flatness) / MM).tolist()}
-        for n, e in parts.items():
-            rec = strip(run(params, e, b_ref, f"flatness pattern order n = {n} alone"))
-            rec["pattern_mm"] = (np.asarray(e.cage_flatness) / MM).tolist()
-            rec["pattern_amplitude_mm"] = float(np.max(np.abs(e.cage_flatness)) / MM)
-            dec[f"n={n}"] = rec
-        sens["flatness_decomposition"] = dec
-
+        sens["flatness_decomposition"] = _flatness_decomposition(run, plan, params, errors)
     if plan.flatness_seeds:
-        seeds = {}
-        for i in range(plan.flatness_seeds):
-            seed = PAPER_FLATNESS_SEED + 1 + i
-            e = paper_flatness(jax.random.key(seed))
-            rec = strip(run(params, e, b_ref, f"flatness, seed {seed}"))
-            rec["pattern_mm"] = (np.asarray(e.cage_flatness) / MM).tolist()
-            seeds[str(seed)] = rec
-        sens["flatness_seeds"] = seeds
-
+        sens["flatness_seeds"] = _flatness_seeds(run, plan, params)
     out["plan"] = dataclasses.asdict(plan)
-    out["timing"] = {"runs": n_done[0], "wall_s": time.perf_counter() - t_start}
+    out["timing"] = {"runs": run.done, "wall_s": time.perf_counter() - t_start}
     return out
 
 

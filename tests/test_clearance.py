@@ -115,10 +115,10 @@ def test_oversized_groove_carries_no_preload(running):
     ball carries < 1 % of a sixth of the torque over the revolution (measured 0.05 %)."""
     c = ClearanceContact()
     ideal = running(c, "ideal", 15.0)
-    peak_ideal = float(np.max(study.contact_forces_per_ball(ideal.obs)))
+    peak_ideal = float(np.max(study.contact_forces_per_ball(c, ideal.obs)))
     for case in ("outer_radius_+0.3", "inner_radius_-0.3"):
         res = running(c, case, 15.0)
-        per_ball = study.contact_forces_per_ball(res.obs)
+        per_ball = study.contact_forces_per_ball(c, res.obs)
         assert np.max(per_ball) < 1.6 * peak_ideal, (case, np.max(per_ball) / peak_ideal)
         share = np.abs(np.asarray(res.obs.ball_torque)[:, 0])
         assert np.max(share) < 0.01 * 50.0 / 6, (case, np.max(share))
@@ -169,7 +169,7 @@ def test_clearance_from_config_in_summary(tmp_path, running):
     assert cli.main(["simulate", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["contact_model"] == "clearance"
-    expected = float(np.max(study.contact_forces_per_ball(ref.obs)))
+    expected = float(np.max(study.contact_forces_per_ball(ClearanceContact(), ref.obs)))
     assert abs(s["peak_contact_force_N"] / expected - 1) < 1e-9
     # the peak Hertz pressure p_0 = 3 F / (2 pi a b) of the most loaded contact of each kind,
     # its ellipse from that contact's own force (round-off only: same program, same forces)
@@ -195,7 +195,7 @@ def test_clearance_eom_matches_autodiff_lagrangian(case):
     of L = T - V, at a random state with contacts closed and open and every Coriolis and
     centripetal term active: two exact derivations, round-off agreement (1e-12, as for the
     paper's model in tests/test_dynamics.py)."""
-    from rzeppa_jax import clearance
+    from rzeppa_jax.contact import clearance
     from rzeppa_jax.dynamics import accelerations, lagrangian_accelerations, make_model
 
     p = rz.JointParams(contact=ClearanceContact())
@@ -256,7 +256,7 @@ def test_implicit_gradient_matches_finite_differences():
     where balls lift off (below)."""
     import importlib
 
-    from rzeppa_jax.simulate import _prepared
+    from rzeppa_jax.state import prepared as _prepared
 
     qs = importlib.import_module("rzeppa_jax.quasistatic")
     p = rz.JointParams(contact=ClearanceContact())

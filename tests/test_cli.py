@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+import rzeppa_jax as rz
 from rzeppa_jax import cli, config
 
 
@@ -148,3 +149,19 @@ def test_simulate_progress_bar_reaches_the_end(tmp_path, monkeypatch):
                      str(tmp_path / "o")]) == 0
     text = "".join(term.text)
     assert "100.00%" in text and "<" in text, text[-500:]
+
+
+@pytest.mark.parametrize("settings", [rz.SolverSettings(), rz.QuasiStaticSettings(),
+                                      rz.SolverSettings(fixed_steps=1024, checkpoints=8)])
+def test_settings_record_is_json(settings):
+    """run.json / results.json record every field of the solution path: the dynamic path's
+    None fields (checkpoints, fixed_steps) once broke ``rzeppa reproduce`` at its very end
+    (float(None)); the record must survive a JSON round trip with every value as given."""
+    import json
+
+    from rzeppa_jax.cli._common import settings_record
+
+    rec = json.loads(json.dumps(settings_record(settings)))
+    for k, v in rec.items():
+        want = getattr(settings, k)
+        assert v == (want if want is None or isinstance(want, (bool, str)) else float(want)), k

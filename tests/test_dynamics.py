@@ -57,7 +57,8 @@ def test_accurate_deflections_equal_the_position_differences(case):
     same function as x_out - x_in and x_in . m - h from the positions, at a random state away
     from equilibrium: they agree to the positions' own round-off (measured 1.1e-17 m on
     deflections of 1.5e-5 .. 2.2e-4 m; 5e-17 m allows a few roundings of 5 cm positions)."""
-    from rzeppa_jax.dynamics import accurate_deflections, deflections, positions
+    from rzeppa_jax.contact.paper import accurate_deflections, deflections
+    from rzeppa_jax.dynamics import positions
 
     p = rz.JointParams()
     model = make_model(p, rz.PAPER_CASES[case](), 15 * rz.DEG)
@@ -102,3 +103,20 @@ def test_equations_of_motion_carry_no_position_round_off():
         v = np.asarray(f(xs, th))
         noise = np.std(v[2:] - 2 * v[1:-1] + v[:-2]) / np.sqrt(6.0)
         assert noise < 2e-8, (th, noise)
+
+
+def test_solver_is_an_object_or_its_name():
+    """A diffrax solver object is the solver itself; a name is the configuration edge's
+    spelling of the same object (with the path's Newton tolerances); anything else is refused
+    by name."""
+    import diffrax
+
+    from rzeppa_jax.simulate import SOLVERS
+
+    named = rz.SolverSettings(solver="kvaerno4", newton_rtol=0.02, newton_atol=0.5)
+    obj = diffrax.Kvaerno4(root_finder=diffrax.VeryChord(rtol=0.02, atol=0.5))
+    assert named.solver_object() == obj
+    assert rz.SolverSettings(solver=obj).solver_object() is obj
+    assert rz.SolverSettings(solver="tsit5").solver_object() == SOLVERS["tsit5"](named)
+    with pytest.raises(ValueError, match=r"solver = 'rk4'; allowed: a diffrax solver object"):
+        rz.SolverSettings(solver="rk4")

@@ -44,7 +44,7 @@ def test_theta_out_equals_theta_in(beta_deg):
     for th in THETAS[::6]:
         u_in, u_out = kinematic_u(p, beta, th)
         q = jnp.concatenate([jnp.zeros(3), u_in, u_out])
-        v = potential(model, *positions(model, q, th / p.omega_in))
+        v = potential(model, positions(model, q, th / p.omega_in))
         assert float(v) < 1e-30  # zero deflections -> zero energy (round-off ~1e-17 m)
 
         def crossings(twist):

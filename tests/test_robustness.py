@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import rzeppa_jax as rz
-from rzeppa_jax import contact
+from rzeppa_jax import hertz as contact
 from rzeppa_jax.dynamics import NQ, make_model
 from rzeppa_jax.simulate import vector_field
 

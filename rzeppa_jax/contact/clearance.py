@@ -40,9 +40,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .contact import one_sided_energy, one_sided_force
-from .errors import N_BALLS
-from .geometry import Grooves, cage_normal, grooves, kinematic_u_derivatives, rot_y, rot_z
+import math
+from typing import NamedTuple
+
+from .._checks import concrete
+from ..errors import N_BALLS
+from ..geometry import Grooves, cage_normal, grooves, kinematic_u_derivatives, rot_y, rot_z
+from ..hertz import one_sided_energy, one_sided_force
+from ..kinematics import (
+    TWIST,
+    cage_accelerations,
+    cartesian_forces,
+    potential_forces,
+    velocities,
+)
+from ..observables import Observables, RingLoads, assemble
+from ..units import MM
+from .base import AbstractContactModel, SolverHints
 
 NQ = 3 + 3 * N_BALLS
 BALLS = slice(3, NQ)
@@ -56,14 +70,24 @@ def ball_centres(model, q):
     return model.params.groove_radius * q[BALLS].reshape(N_BALLS, 3)
 
 
-def positions(model, q, t):
+class BallPositions(NamedTuple):
+    """Ball centres (6, 3) in the inner-ring frame, the outer-ring frame and G, and the cage
+    normal m (3,) in G."""
+
+    inner_frame: jax.Array
+    outer_frame: jax.Array
+    world: jax.Array
+    cage_normal: jax.Array
+
+
+def positions(model, q, t) -> BallPositions:
     """(c in the inner-ring frame, c in the outer-ring frame, c in G, cage normal m)."""
     theta = model.params.omega_in * t
     r_in = rot_z(theta)
     r_out = rot_y(model.beta) @ rot_z(theta + q[0])
     c_in = ball_centres(model, q)
     c_w = c_in @ r_in.T
-    return c_in, c_w @ r_out, c_w, cage_normal(model.beta, q[1:3])
+    return BallPositions(c_in, c_w @ r_out, c_w, cage_normal(model.beta, q[1:3]))
 
 
 def kinematic_reference(model, theta):
@@ -210,9 +234,10 @@ def contact_constants(p) -> ContactConstants:
     )
 
 
-def potential(model, c_in, c_out, c_w, m):
+def potential(model, x: BallPositions):
     """Hertz energy of the 24 flank and 12 window contacts plus the regularising springs [J]."""
     p, k = model.params, model.contact_constants
+    c_in, c_out, c_w, m = x
     v_flank = jnp.sum(one_sided_energy(k.k_flank, flank_penetrations(model, c_in, c_out)))
     v_window = jnp.sum(one_sided_energy(k.k_window, window_penetrations(model, c_w, m)))
     k_reg = p.contact.regularising_stiffness
@@ -271,7 +296,7 @@ def contact_forces(model, x, v, inertial=True):
 
 
 # ----------------------------------------------------------------------------- dynamics
-def kinetic_energy(model, q, qd, t, velocities):
+def kinetic_energy(model, q, qd, t):
     p = model.params
     _, (_, _, v_w, m_dot) = velocities(model, q, qd, t)
     omega_o = p.omega_in + qd[0]
@@ -282,7 +307,7 @@ def kinetic_energy(model, q, qd, t, velocities):
     )
 
 
-def accelerations(model, q, qd, gen, cage_free: bool, cage_mass_bias):
+def accelerations(model, q, qd, gen):
     """q_ddot from the generalised forces ``gen`` (springs, dampers and -T included)."""
     p = model.params
     omega = p.omega_in
@@ -293,11 +318,7 @@ def accelerations(model, q, qd, gen, cage_free: bool, cage_mass_bias):
     f = gen[BALLS].reshape(N_BALLS, 3) / (p.ball_mass * r**2)
     qbdd = f - 2.0 * omega * zx(qbd) - omega**2 * zx(zx(qb))
     tdd = gen[0] / p.outer_inertia
-    if cage_free:
-        m_c, b_c = cage_mass_bias(model, q[1:3], qd[1:3])
-        cdd = jnp.linalg.solve(m_c, gen[1:3] - b_c)
-    else:
-        cdd = jnp.zeros(2)
+    cdd = cage_accelerations(model, q, qd, gen)
     return jnp.concatenate([tdd[None], cdd, qbdd.reshape(-1)])
 
 
@@ -310,3 +331,158 @@ def ring_loads(model, x, f, t, q):
     load_in = -(f[0] @ r_in.T)  # f[0]: force of the inner ring on the ball, inner frame
     load_out = -(f[1] @ r_out.T)
     return load_in, load_out, x[2]
+
+
+def observe(model, q, qd, t, inertial: bool) -> Observables:
+    """Every contact force acts through a ball centre, and the balls are free bodies, so the
+    rings feel the contact forces alone."""
+    x, v = velocities(model, q, qd, t)
+    f = cartesian_forces(model, q, t, x, v) if inertial else potential_forces(model, x)
+    load_in, load_out, c_w = ring_loads(model, x, f, t, q)
+    m = x[3]
+    flank, _ = contact_forces(model, x, v, inertial)
+    loads = RingLoads(arm_in=c_w, arm_out=c_w, load_in=load_in, load_out=load_out,
+                      cage_normal=m,
+                      cage_force=f[2] @ m,  # of the cage on each ball along m (windows only)
+                      groove_force=jnp.sqrt(jnp.sum(f[0] ** 2, axis=-1)),  # of the inner ring
+                      flank_force=flank)
+    return assemble(model, q, qd, t, inertial, x, v, loads)
+
+
+_RANGES = {  # name -> (lower, upper, unit, SI-to-display factor, allowed)
+    "radial_clearance": (0.0, 1e-3, "mm", 1e3, "[0, 1) mm"),
+    "window_clearance": (0.0, 1e-3, "mm", 1e3, "[0, 1) mm"),
+    "conformity": (1.0, 1.5, "", 1.0, "(1, 1.5)"),
+    "regularising_stiffness": (0.0, 1e8, "N/m", 1.0, "(0, 1e8) N/m"),
+}
+
+
+class ClearanceContact(AbstractContactModel):
+    """One-sided flank and window contacts with clearance (beyond the paper; module docstring).
+
+    Each ball is one rigid body (its centre free in 3D, no half-balls).  Each groove has a
+    gothic-arch cross-section: two flanks, circular arcs of radius ``conformity * R_ball``,
+    that touch a ball centred on the medial circle at the pressure angle alpha; each flank is
+    a one-sided Hertz contact on its actual penetration, with the stiffness of elliptic Hertz
+    theory for its local curvatures (``JointParams.flank_contact``).  Each cage window has
+    two plane faces, one-sided (``JointParams.window_contact``).
+
+    radial_clearance: total radial play of a ball between the inner and outer tracks [m]
+        (a per-flank gap of radial_clearance cos(alpha) / 2).  Default 20 um: the order of the
+        radial play of automotive ball joints; Valentini gives none.
+    window_clearance: total axial play of a ball between the two faces of its window [m].
+        Default 10 um (windows are ground to a small play or a light press fit; no value in
+        the paper).
+    conformity: flank radius over ball radius.  Default 1.04: ball bearings use 1.03-1.06
+        (groove curvature ratio f = 0.515-0.53, Harris & Kotzalas, Rolling Bearing Analysis);
+        the joint's own value is not published in the paper.
+    regularising_stiffness: a linear spring [N/m] from each ball centre to each of its two
+        medial circles and to its window's mid-plane (forces between ball and ring or cage, so
+        global statics stay exact), critically damped.  It only matters where a ball (or the
+        cage) would otherwise float freely in its play (singular statics): 1e3 N/m is 1e-5 of
+        a loaded flank's stiffness (~1e8 N/m) and gives at most 0.3 N for a ball 0.3 mm off
+        its circles.
+    """
+
+    radial_clearance: float = 20e-6
+    window_clearance: float = 10e-6
+    conformity: float = 1.04
+    regularising_stiffness: float = 1e3
+    name = "clearance"
+    # soft across the contact normals (NEWTON_ATOL); seated balls need a looser trust region
+    # and 4x its steps (40-70 measured at 15 deg, against 10-25 for the paper's springs); a
+    # contact that opens or closes between two angles (lift-off) can throw plain Newton off,
+    # so the continuation runs the trust region from its predictor too (2-5 steps more)
+    hints = SolverHints(newton_atol=NEWTON_ATOL, trust_region_atol=1e-2, trust_region_steps=4,
+                        continuation_trust_region=True)
+
+    def __check_init__(self):
+        for name, (lo, hi, unit, fac, allowed) in _RANGES.items():
+            v = concrete(getattr(self, name))
+            if v is None:
+                continue
+            ok_lo = v >= lo if allowed.startswith("[") else v > lo
+            if not (math.isfinite(v) and ok_lo and v < hi):
+                raise ValueError(
+                    f"ClearanceContact.{name} = {v * fac:.6g}{(' ' + unit) if unit else ''} "
+                    f"is out of range; allowed {allowed}"
+                )
+
+    def n_coordinates(self) -> int:
+        return NQ
+
+    def constants(self, params) -> ContactConstants:
+        return contact_constants(params)
+
+    def positions(self, model, q, t):
+        return positions(model, q, t)
+
+    def kinematic_reference(self, model, theta):
+        return kinematic_reference(model, theta)
+
+    def residual_weights(self, params):
+        return residual_weights(params)
+
+    def nominal_twist_guess(self, params, scale):
+        return jnp.zeros(NQ).at[TWIST].set(nominal_twist(params) / scale)
+
+    def start_guess(self, model, theta, scale):
+        # each ball also seated by its actual grooves (``seat_guess``)
+        guess = self.nominal_twist_guess(model.params, scale)
+        qk, _, _ = kinematic_reference(model, theta)
+        q = seat_guess(model, theta, scale * guess[TWIST])
+        return (q - qk) / scale
+
+    def potential(self, model, x):
+        return potential(model, x)
+
+    def elastic_forces(self, model, q, t, x, dq=None, qk=None):
+        return potential_forces(model, x)
+
+    def rayleigh(self, model, x, v):
+        return rayleigh(model, x, v)
+
+    def kinetic_energy(self, model, q, qd, t):
+        return kinetic_energy(model, q, qd, t)
+
+    def accelerations(self, model, q, qd, t, gen):
+        return accelerations(model, q, qd, gen)
+
+    def input_torque(self, model, q, qd, qdd, t, x, f):
+        # f[0]: force of the inner ring on each ball (inner-ring frame), through its centre
+        return jnp.sum(x[0][:, 0] * f[0][:, 1] - x[0][:, 1] * f[0][:, 0])
+
+    def observe(self, model, q, qd, t, inertial: bool) -> Observables:
+        return observe(model, q, qd, t, inertial)
+
+    def groove_contact_forces(self, obs):
+        return np.asarray(obs.flank_force)
+
+    def nominal_groove_load(self, params):
+        return params.nominal_flank_load
+
+    def peak_pressures(self, params, obs, sl=slice(None)) -> dict[str, np.ndarray]:
+        """Largest Hertz pressure p_0 = c_p F^(1/3) of each ball at each kind of its contacts,
+        over the samples ``sl`` of the observables ``obs`` [Pa]: ``inner_flank``,
+        ``outer_flank`` and ``cage_window``, (6,) each (the normal forces include the
+        dampers' in a dynamic run; a force below zero, a damper pulling at an opening
+        contact, carries no pressure)."""
+        flank = np.maximum(np.asarray(obs.flank_force)[sl], 0.0)  # (n, 6, 4)
+        window = np.abs(np.asarray(obs.ball_cage_force)[sl])  # one face at a time: play >= 0
+        coeff = {
+            "inner_flank": float(params.flank_contact(INNER).pressure_coefficient),
+            "outer_flank": float(params.flank_contact(OUTER).pressure_coefficient),
+            "cage_window": float(params.window_contact.pressure_coefficient),
+        }
+        force = {
+            "inner_flank": flank[..., :2].max(axis=(0, 2)),
+            "outer_flank": flank[..., 2:].max(axis=(0, 2)),
+            "cage_window": window.max(axis=0),
+        }
+        return {k: coeff[k] * np.cbrt(force[k]) for k in coeff}
+
+    def describe(self) -> dict:
+        return {"radial_clearance_mm": float(self.radial_clearance) / MM,
+                "window_clearance_mm": float(self.window_clearance) / MM,
+                "conformity": float(self.conformity),
+                "regularising_stiffness_N_per_m": float(self.regularising_stiffness)}

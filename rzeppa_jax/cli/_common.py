@@ -1,0 +1,77 @@
+"""What every command shares: errors, the output folder, atomic writes, run.json."""
+
+from __future__ import annotations
+
+import dataclasses
+import platform
+import sys
+from pathlib import Path
+
+from .. import _io, _x64  # noqa: F401
+
+MAX_ORDER = 12
+_write_text = _io.write_text  # atomic: a killed run never leaves a half-written file
+_write_json = _io.write_json
+
+
+class UsageError(Exception):
+    pass
+
+
+def _fail(msg: str, code: int = 2):
+    print(f"rzeppa: error: {msg}", file=sys.stderr)
+    return code
+
+
+def _out_dir(path: str, force: bool) -> Path:
+    out = Path(path)
+    if out.exists() and any(out.iterdir()) and not force:
+        raise UsageError(
+            f"output folder {str(out)!r} exists and is not empty; pass --force to overwrite"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _plain(v):
+    """A settings value for JSON: None, bools, ints and strings as they are, numbers (also
+    0-d arrays) as floats, anything else (a solver object) by its repr."""
+    if v is None or isinstance(v, (bool, int, str)):
+        return v
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return repr(v)
+
+
+def settings_record(settings) -> dict:
+    """Every field of a solution path's settings, JSON-ready (run.json, results.json)."""
+    return {f.name: _plain(getattr(settings, f.name)) for f in dataclasses.fields(settings)}
+
+
+def _manifest(study, args, wall_s: float) -> dict:
+    import jax
+
+    from .. import __version__
+
+    return {
+        "command": "rzeppa " + " ".join(sys.argv[1:]),
+        "config": study.resolved,
+        "case": study.case,
+        "rzeppa_jax": __version__,
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "devices": [str(d) for d in jax.devices()],
+        "wall_time_s": wall_s,
+    }
+
+
+def _config_sets_method(path) -> bool:
+    if path is None:
+        return False
+    import tomllib
+
+    try:
+        return "method" in tomllib.loads(Path(path).read_text()).get("solver", {})
+    except (OSError, tomllib.TOMLDecodeError):
+        return False  # config.load reports it

@@ -1,0 +1,199 @@
+"""``rzeppa allocate``: the problem from the configuration and flags, the report."""
+
+from __future__ import annotations
+
+import dataclasses  # noqa: F401
+import platform  # noqa: F401
+import sys
+import time
+from pathlib import Path
+
+
+from .. import _io, _x64  # noqa: F401
+from ..units import DEG, RPM  # noqa: F401
+from ._common import (  # noqa: F401
+    MAX_ORDER,
+    _plain,
+    UsageError,
+    _config_sets_method,
+    _fail,
+    _manifest,
+    _out_dir,
+    _write_json,
+    _write_text,
+)
+
+
+def allocation_markdown(rep: dict) -> str:
+    """The allocation report as markdown (what an engineer puts on the drawing)."""
+    pb = rep["problem"]
+    lines = [
+        f"# Tolerance allocation: P{pb['percentile']:g} of the {pb['metric'].replace('_', ' ')}"
+        f" irregularity <= {pb['target_pct']:g} % at beta = "
+        f"{', '.join(f'{b:g}' for b in pb['betas_deg'])} deg",
+        "",
+        f"Cost model: {pb['cost_kind']} (illustrative coefficients unless configured); "
+        f"{pb['distribution']} errors within +-t; {pb['n_samples']} common-random-number "
+        f"samples per angle (seed {pb['seed']})"
+        + (f", percentile bounded from above with {100 * pb['confidence']:g} % confidence"
+           if pb["confidence"] else "") + ".",
+        "",
+        "| tolerance | allocated +- | ISO 2768-1 class that holds it | baseline (class m) "
+        "| bounds | cost |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rep["tolerances"]:
+        bound = f" (at {r['at_bound']} bound)" if r["at_bound"] else ""
+        lines.append(
+            f"| {r['name']} | {r['tolerance']:.4g} {r['unit']}{bound} | {r['iso_2768_class']}"
+            f" ({r['iso_2768_range']}) | {r['baseline']:.3g} {r['unit']} | "
+            f"{r['lower']:.3g} .. {r['upper']:.3g} | {r['cost']:.3f} |"
+        )
+    lines += [
+        "",
+        f"Cost {rep['cost']:.4g} against {rep['baseline_cost']:.4g} for the paper's medium "
+        f"class (ratio {rep['cost_ratio_to_baseline']:.3f}).",
+        "",
+        "| beta [deg] | on the optimisation sample [%] | active |",
+        "|---|---|---|",
+    ]
+    for b, q in rep["constraint_pct"].items():
+        act = "yes" if float(b) in rep["active_constraints_beta_deg"] else "no"
+        lines.append(f"| {b} | {q:.4g} | {act} |")
+    if rep["verification"]:
+        lines += [
+            "",
+            f"Verification on {rep['verification'][0]['n']} fresh samples per angle (seed "
+            f"{pb['verify_seed']}):",
+            "",
+            f"| beta [deg] | P{pb['percentile']:g} [%] | 95 % CI [%] | meets the target | "
+            "share above target (allowed) |",
+            "|---|---|---|---|---|",
+        ]
+        for v in rep["verification"]:
+            lines.append(
+                f"| {v['beta_deg']:g} | {v['percentile_pct']:.4g} | {v['ci95_pct'][0]:.4g} .. "
+                f"{v['ci95_pct'][1]:.4g} | {'yes' if v['holds'] else 'NO'} | "
+                f"{100 * v['fraction_above_target']:.2f} % ({100 * v['allowed_fraction_above']:.2g}"
+                " %) |"
+            )
+        verdict = "holds" if rep["target_holds_on_fresh_sample"] else "does NOT hold"
+        lines += ["", f"The target {verdict} on the fresh sample."]
+    lines += ["", f"Stopping: {rep['stopping']} ({rep['iterations']} iterations, "
+              f"{rep['model_evaluations']} model evaluations, {rep['wall_time_s']:.0f} s)."]
+    return "\n".join(lines) + "\n"
+
+
+def _problem(args, study):
+    """(AllocationProblem, OptimiserSettings, output folder) from the study's [allocation]
+    and the flags; UsageError / ValueError for bad input."""
+    from .. import allocate as al
+    from ..montecarlo import SPEC_KEYS
+
+    conf = dict(study.allocation)
+    flags = {"target_pct": args.target, "percentile": args.percentile,
+             "samples": args.samples, "verify_samples": args.verify_samples,
+             "seed": args.seed, "confidence": args.confidence, "cost": args.cost,
+             "optimiser": args.optimiser, "max_iter": args.max_iter,
+             "metric": args.metric}
+    conf.update({k: v for k, v in flags.items() if v is not None})
+    if args.per_groove:
+        conf["per_groove"] = True
+    if args.beta is not None:
+        try:
+            conf["betas_deg"] = [float(x) for x in args.beta.split(",") if x.strip()]
+        except ValueError:
+            raise UsageError(f"--beta {args.beta!r}: expected angles in deg separated by "
+                             "commas, e.g. 5,10,15") from None
+    if args.fields is not None:
+        conf["fields"] = [x.strip() for x in args.fields.split(",") if x.strip()]
+    for k in conf["fields"]:
+        if k not in SPEC_KEYS:
+            raise UsageError(f"unknown tolerance {k!r} in fields; allowed: "
+                             f"{', '.join(SPEC_KEYS)}")
+    fields = tuple(SPEC_KEYS[k][0] for k in conf["fields"])
+    costs = al.default_costs(conf["cost"]) if conf["cost"] in al.COST_KINDS else None
+    if costs is None:
+        raise UsageError(f"cost model {conf['cost']!r}; allowed: "
+                         f"{', '.join(al.COST_KINDS)}")
+    for k, coef in conf["cost_coefficients"].items():
+        f = SPEC_KEYS[k][0]
+        base = costs[f]
+        costs[f] = al.CostModel(conf["cost"], coef.get("a", base.a), coef.get("b", base.b),
+                                coef.get("m", base.m))
+    problem = al.AllocationProblem(
+        target_pct=conf["target_pct"], percentile=conf["percentile"],
+        betas_deg=tuple(conf["betas_deg"]), fields=fields, per_groove=conf["per_groove"],
+        distribution=study.tolerances.distribution[0], metric=conf["metric"],
+        cost_kind=conf["cost"], costs=costs,
+        lower={SPEC_KEYS[k][0]: v for k, v in conf["lower"].items()},
+        upper={SPEC_KEYS[k][0]: v for k, v in conf["upper"].items()},
+        n_samples=conf["samples"], seed=conf["seed"], confidence=conf["confidence"],
+        verify_samples=conf["verify_samples"],
+    )
+    if conf["optimiser"] not in ("lbfgs", "adam"):
+        raise UsageError(f"[allocation] optimiser = {conf['optimiser']!r}; allowed: "
+                         "adam, lbfgs")
+    opt = getattr(al.OptimiserSettings, conf["optimiser"])(max_iter=conf["max_iter"])
+    if args.resume:
+        out = Path(args.out)
+        if not (out / "checkpoint" / "manifest.json").exists():
+            raise UsageError(f"--resume: {str(out)!r} holds no allocation checkpoint "
+                             "(out/checkpoint/manifest.json) to continue")
+    else:
+        out = _out_dir(args.out, args.force)
+        if args.force:
+            import shutil
+
+            shutil.rmtree(out / "checkpoint", ignore_errors=True)
+    return problem, opt, out
+
+
+def cmd_allocate(args) -> int:
+    """The cheapest tolerances meeting a target irregularity (optax on a Monte Carlo
+    percentile with common random numbers), verified on a fresh sample."""
+    from .. import allocate as al
+    from .. import config
+    from ..plots import before_after_figure, convergence_figure
+
+    try:
+        study = config.load(args.config, {"solver": {"method": "quasistatic"}})
+        problem, opt, out = _problem(args, study)
+    except (config.ConfigError, UsageError, ValueError) as e:
+        return _fail(str(e))
+    t0 = time.perf_counter()
+    try:
+        res = al.allocate(problem, study.params, study.settings, opt, progress=not args.quiet,
+                          baseline_histogram=True, checkpoint_dir=out / "checkpoint",
+                          resume=args.resume)
+    except (FileExistsError, ValueError) as e:  # a checkpoint of another problem
+        return _fail(str(e))
+    except al.InfeasibleTarget as e:
+        _write_json(out / "allocation.json", {"infeasible": True, "message": str(e),
+                                              "tightest_achievable_pct": e.tightest})
+        return _fail(str(e), 1)
+    except al.AllocationError as e:
+        return _fail(str(e), 1)
+    rep = res.report
+    rep["history"] = res.history
+    _write_json(out / "allocation.json", rep)
+    _write_text(out / "allocation.md", allocation_markdown(rep))
+    if res.history:
+        convergence_figure(res.history, problem.betas_deg, problem.target_pct,
+                           out / "convergence.png")
+    if res.baseline_samples:
+        (b_deg, before), = res.baseline_samples.items()
+        before_after_figure(before, res.verification[b_deg], problem.percentile,
+                            problem.target_pct, b_deg, problem.metric.replace("_", " ")
+                            + " irregularity", out / "histogram.png")
+    manifest = _manifest(study, args, time.perf_counter() - t0)
+    _write_json(out / "run.json", manifest)
+    if not args.quiet:
+        rows = ", ".join(f"{r['name']} {r['tolerance']:.3g} ({r['iso_2768_class']})"
+                         for r in rep["tolerances"])
+        verdict = ("holds" if rep["target_holds_on_fresh_sample"] else "does NOT hold")
+        print(f"  {rows}\n  cost {rep['cost']:.4g} = {rep['cost_ratio_to_baseline']:.3f} x the "
+              f"ISO m baseline; the target {verdict} on {problem.verify_samples} fresh samples"
+              f"\n  wrote {out}/allocation.json, allocation.md, convergence.png, histogram.png, "
+              "run.json", file=sys.stderr)
+    return 0

@@ -1,0 +1,138 @@
+"""``rzeppa montecarlo``."""
+
+from __future__ import annotations
+
+import dataclasses  # noqa: F401
+import platform  # noqa: F401
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import _io, _x64  # noqa: F401
+from ..units import DEG, RPM  # noqa: F401
+from ._common import (  # noqa: F401
+    MAX_ORDER,
+    _plain,
+    UsageError,
+    _config_sets_method,
+    _fail,
+    _manifest,
+    _out_dir,
+    _write_json,
+    _write_text,
+)
+
+
+def _inputs(args):
+    """(study, output folder) from the configuration and the flags (UsageError if bad)."""
+    from .. import config
+
+    overrides = {"joint": {"articulation_deg": args.beta}, "solver": {"method": args.method}}
+    if args.method is None and not _config_sets_method(args.config):
+        overrides["solver"]["method"] = "quasistatic"  # the Monte Carlo default
+    study = config.load(args.config, overrides)
+    if args.n < 1:
+        raise UsageError(f"--n = {args.n}; allowed: an integer >= 1")
+    if args.chunk_size < 1:
+        raise UsageError(f"--chunk-size = {args.chunk_size}; allowed: an integer >= 1")
+    if args.target is not None and not args.target > 0:
+        raise UsageError(f"--target = {args.target:g} %; allowed: > 0")
+    out = Path(args.out)
+    if args.resume:
+        out.mkdir(parents=True, exist_ok=True)
+    else:
+        out = _out_dir(args.out, args.force)
+        if args.force:
+            import shutil
+
+            shutil.rmtree(out / "chunks", ignore_errors=True)
+    return study, out
+
+
+def _write_outputs(args, study, out, res, summary, stats, y, linear, pct, t0):
+    """montecarlo.json, samples.npz, the histogram and contribution figures, run.json."""
+    from .. import montecarlo as mc
+    from ..plots import contribution_figure, histogram_figure
+
+    spec = study.tolerances
+    _write_json(out / "montecarlo.json", summary)
+    xi = res.xi
+    _io.savez(out / "samples.npz", ok=res.ok, xi=xi, **{f"{k}_pct": v for k, v in pct.items()},
+             **{key: xi[:, i * 6:(i + 1) * 6] * np.asarray(spec.to_engineering()[key])
+                for i, key in enumerate(mc.SPEC_KEYS)})
+    name = args.metric.replace("_", " ")
+    histogram_figure(y, stats, f"speed irregularity, {name}",
+                     f"Monte Carlo: {y.size} joints within tolerance, β = {study.beta / DEG:g}°",
+                     out / "histogram.png")
+    if res.summary["contributions"] is not None:
+        contribution_figure(res.summary["contributions"]["share_of_mean"],
+                            "Contribution of each tolerance to the mean-square irregularity",
+                            out / "contributions.png", linear)
+    manifest = _manifest(study, args, time.perf_counter() - t0)
+    manifest["seed"] = args.seed
+    _write_json(out / "run.json", manifest)
+
+
+def cmd_montecarlo(args) -> int:
+    """Random errors within the tolerances: distribution of the irregularity, percentiles,
+    fraction above a target, contribution of each tolerance."""
+    import jax
+
+    from .. import config
+    from .. import montecarlo as mc
+
+    try:
+        study, out = _inputs(args)
+    except (config.ConfigError, UsageError) as e:
+        return _fail(str(e))
+    spec = study.tolerances
+    target = None if args.target is None else args.target / 100.0
+    t0 = time.perf_counter()
+    if not args.quiet:
+        print(f"rzeppa: Monte Carlo, {args.n} samples at beta = {study.beta / DEG:g} deg "
+              f"({study.resolved['solver']['method']}, {len(jax.devices())} device(s); the "
+              "first chunk compiles, ~1 min) ...", file=sys.stderr)
+    try:
+        res = mc.monte_carlo(spec, args.n, args.seed, study.beta, study.params, study.settings,
+                             chunk_size=args.chunk_size, target=target, metric=args.metric,
+                             out_dir=out, resume=args.resume, progress=not args.quiet)
+    except (ValueError, FileExistsError) as e:
+        return _fail(str(e))
+    ok = res.ok
+    pct = {k: v * 100.0 for k, v in res.samples.items()}
+    y = pct[args.metric][ok]
+    if y.size == 0:
+        return _fail(f"all {args.n} samples failed to converge; try smaller tolerances", 1)
+    stats = mc.statistics(y, args.target, seed=args.seed)
+    summary = {
+        "metric": args.metric,
+        "unit": "%",
+        "beta_deg": study.beta / DEG,
+        "n": args.n,
+        "n_failed": res.summary["n_failed"],
+        "seed": args.seed,
+        "tolerances": spec.to_engineering(),
+        "statistics": stats,
+        "contributions": res.summary["contributions"],
+        "devices": res.summary["devices"],
+        "chunk_size": res.summary["chunk_size"],
+    }
+    linear = None
+    if args.linear_check:
+        lin = mc.linear_contributions(spec, study.params, study.beta)
+        linear = lin["share_of_mean"]
+        summary["contributions_first_order"] = lin
+    _write_outputs(args, study, out, res, summary, stats, y, linear, pct, t0)
+    if not args.quiet:
+        p = stats["percentiles"]
+        name = args.metric.replace("_", " ")
+        msg = (f"  {name}: mean {stats['mean']:.4g} %, P50 {p['P50']['value']:.4g} %, "
+               f"P95 {p['P95']['value']:.4g} %, P99 {p['P99']['value']:.4g} %")
+        if args.target is not None:
+            f = stats["fraction_above_target"]
+            msg += f"\n  above {args.target:g} %: {100 * f['value']:.1f} % of joints"
+        print(msg + f"\n  {summary['n_failed']} failed; wrote {out}/montecarlo.json, "
+              "samples.npz, histogram.png, contributions.png, run.json", file=sys.stderr)
+    return 0
