@@ -258,7 +258,7 @@ def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256
         return equilibrium_residual(zp, (model, th))
 
     jac = lx.MatrixLinearOperator(jax.jacfwd(g)(zpos, theta0))
-    zvel = path_derivative(g, zpos, theta0)
+    zvel = path_derivative(g, zpos, theta0, jac)
 
     def dg_ds(s):
         return jax.jvp(lambda s_: g(zpos + s_ * zvel, theta0 + s_), (s,), (jnp.ones(()),))[1]

@@ -227,10 +227,12 @@ def start_guess(model: Model, theta):
     return model.contact.start_guess(model, theta, STATE_SCALE)
 
 
-def path_derivative(g, z, theta):
+def path_derivative(g, z, theta, jac=None):
     """dz*/dtheta along the equilibrium path G(z*(theta), theta) = 0: G_z z' = -G_theta
-    (implicit function theorem); ``g(z, theta)`` is the residual."""
-    jac = lx.MatrixLinearOperator(jax.jacfwd(g)(z, theta))
+    (implicit function theorem); ``g(z, theta)`` is the residual, ``jac`` G_z as a lineax
+    operator if the caller has it (one Jacobian, not two, in the program)."""
+    if jac is None:
+        jac = lx.MatrixLinearOperator(jax.jacfwd(g)(z, theta))
     g_theta = jax.jvp(lambda th: g(z, th), (theta,), (jnp.ones_like(theta),))[1]
     return -lx.linear_solve(jac, g_theta, throw=False).value
 
