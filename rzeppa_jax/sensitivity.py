@@ -131,8 +131,10 @@ def _value_and_grad(params, errors, design, settings, weights, width):
         res = _simulate_program(_apply(params, d), e, d.beta, settings)
         m = metric_vector(_last_revolution(res, settings), settings.samples_per_revolution,
                           width)
+        # (not the start's residual: as an output it would keep a whole evaluation of the
+        # equations of motion in the reverse-mode program, 2 % of its operations)
         return weights @ m, (m, res.result, res.solver_result, res.equilibrium_result,
-                             res.num_steps, res.initial_residual)
+                             res.num_steps)
 
     return eqx.filter_value_and_grad(f, has_aux=True)((errors, design))
 
@@ -167,10 +169,9 @@ def _run(params, errors, beta, weights, width, settings):
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     params, errors, settings = jax.tree.map(f64, (params, errors, settings))
     design = Design(params.groove_inclination, params.pressure_angle, f64(beta))
-    (value, (mvec, code, sr, er, steps, res0)), (g_err, g_des) = _value_and_grad(
+    (value, (mvec, code, sr, er, steps)), (g_err, g_des) = _value_and_grad(
         params, errors, design, settings, f64(weights), f64(width))
-    raise_for(code, f"beta = {float(beta) / DEG:.4g} deg", er, sr, steps=int(steps),
-              residual=float(res0))
+    raise_for(code, f"beta = {float(beta) / DEG:.4g} deg", er, sr, steps=int(steps))
     if not bool(jnp.all(jnp.isfinite(mvec))) or not all(
         bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves((g_err, g_des))
     ):

@@ -47,12 +47,12 @@ class RESULTS(eqx.Enumeration):
     message is completed with the run's figures by ``SimulationResult.check``."""
 
     successful = ""
-    start_not_converged = ("static equilibrium at t = 0 did not converge{where}: {eq} (max "
-                           "residual {residual:.3g}). The errors may be too large for a ball to "
-                           "keep its seat; try smaller errors or a larger torque.")
+    start_not_converged = ("static equilibrium at t = 0 did not converge{where}: {eq}"
+                           "{residual}. The errors may be too large for a ball to keep its "
+                           "seat; try smaller errors or a larger torque.")
     equilibrium_not_converged = (
-        "quasi-static equilibrium did not converge{where} at input angle {angle:.4g} deg: {eq} "
-        "(max residual {residual:.3g} N m). The errors may be too large for a ball to keep its "
+        "quasi-static equilibrium did not converge{where} at input angle {angle:.4g} deg: {eq}"
+        "{residual}. The errors may be too large for a ball to keep its "
         "seat; try smaller errors, a larger torque, or QuasiStaticSettings(max_steps=...) "
         "larger.")
     integration_failed = (
@@ -118,9 +118,12 @@ def raise_for(code, context, equilibrium, solver, *, residual=float("nan"), angl
     """The one place a ``RESULTS`` code becomes a ``SimulationError`` (concrete values)."""
     if bool(code == RESULTS.successful):
         return
+    # the sweep's residual is a generalised force; the start's, in state units
+    unit = " N m" if bool(code == RESULTS.equilibrium_not_converged) else ""
     raise SimulationError(RESULTS[code].format(
-        where=f" ({context})" if context else "", eq=optx.RESULTS[equilibrium],
-        solver=diffrax.RESULTS[solver], residual=residual, angle=angle, steps=steps,
+        where=f" ({context})" if context else "", eq=optx.RESULTS[equilibrium].rstrip("."),
+        solver=diffrax.RESULTS[solver], angle=angle, steps=steps,
+        residual="" if residual != residual else f" (max residual {residual:.3g}{unit})",
         rejected=rejected))
 
 

@@ -1,5 +1,7 @@
 """No NaN (values or gradients), and clear errors for bad input."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -135,3 +137,24 @@ def test_import_starts_no_jax_backend():
     code = ("import rzeppa_jax\nfrom jax._src import xla_bridge\n"
             "assert not xla_bridge.backends_are_initialized()\n")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_every_failure_code_has_a_message_that_formats():
+    """Each ``RESULTS`` code becomes a one-paragraph ``SimulationError`` naming the context
+    and what to try (the templates and ``raise_for``'s figures must agree: a KeyError here
+    would replace the message by a traceback)."""
+    import diffrax
+    import optimistix as optx
+
+    from rzeppa_jax.state import RESULTS, raise_for
+
+    raise_for(RESULTS.successful, "x", optx.RESULTS.successful, diffrax.RESULTS.successful)
+    expect = {"start_not_converged": "try smaller errors or a larger torque",
+              "equilibrium_not_converged": "at input angle 12 deg",
+              "integration_failed": "after 7 steps (2 rejected)",
+              "nonfinite": "non-finite values (beta = 15 deg)"}
+    for name, text in expect.items():
+        with pytest.raises(rz.SimulationError, match=re.escape(text)):
+            raise_for(getattr(RESULTS, name), "beta = 15 deg", optx.RESULTS.max_steps_reached,
+                      diffrax.RESULTS.max_steps_reached, residual=1.5, angle=12.0, steps=7,
+                      rejected=2)
