@@ -168,3 +168,20 @@ def test_size_limits(kind):
     assert not new, f"over {limit} lines: {new}"
     assert not grown, f"grew past the recorded size (now, recorded): {grown}"
     assert not stale, f"now within {limit} lines: remove from the list: {stale}"
+
+
+def test_every_subpackage_is_installed():
+    """``pip install .`` (the README's quick start) installs what pyproject selects: every
+    subpackage (contact/, allocate/, cli/) must be in it, or a plain install imports the top
+    level and fails on the first ``from .contact import``."""
+    import tomllib
+
+    import setuptools
+
+    root = PKG.parent
+    cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    include = cfg["packages"]["find"]["include"]
+    selected = set(setuptools.find_packages(where=str(root), include=include))
+    present = {_name(p) for p in MODULES if _is_package(p)}
+    assert {"rzeppa_jax.contact", "rzeppa_jax.allocate", "rzeppa_jax.cli"} <= present
+    assert present <= selected, present - selected
