@@ -176,8 +176,7 @@ def test_every_subpackage_is_installed():
     level and fails on the first ``from .contact import``."""
     import tomllib
 
-    import setuptools
-
+    setuptools = pytest.importorskip("setuptools")  # in every Python 3.11 venv (ensurepip)
     root = PKG.parent
     cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
     include = cfg["packages"]["find"]["include"]
