@@ -28,9 +28,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ..errors import PAPER_CASES
     from ..allocate import ALLOC_METRICS, COST_KINDS
     from ..config import METHODS
+    from ..errors import PAPER_CASES
     from ..montecarlo import METRICS as MC_METRICS
     from ..sensitivity import METRIC_KINDS
     from ..simulate import SOLVERS

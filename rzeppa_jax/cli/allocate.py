@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses  # noqa: F401
-import platform  # noqa: F401
 import sys
 import time
 from pathlib import Path
 
-
-from .. import _io, _x64  # noqa: F401
-from ..units import DEG, RPM  # noqa: F401
-from ._common import (  # noqa: F401
-    MAX_ORDER,
-    _plain,
+from ._common import (
     UsageError,
-    _config_sets_method,
     _fail,
     _manifest,
     _out_dir,

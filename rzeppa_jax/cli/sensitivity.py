@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses  # noqa: F401
-import platform  # noqa: F401
 import sys
 import time
 
 import numpy as np
 
-from .. import _io, _x64  # noqa: F401
-from ..units import DEG, RPM  # noqa: F401
-from ._common import (  # noqa: F401
-    MAX_ORDER,
-    _plain,
+from ..units import DEG
+from ._common import (
     UsageError,
-    _config_sets_method,
     _fail,
     _manifest,
     _out_dir,

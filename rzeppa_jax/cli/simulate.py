@@ -2,26 +2,22 @@
 
 from __future__ import annotations
 
-import dataclasses  # noqa: F401
-import platform  # noqa: F401
+import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from .. import _io, _x64  # noqa: F401
-from ..units import DEG, RPM  # noqa: F401
-from ._common import (  # noqa: F401
+from ..units import DEG, RPM
+from ._common import (
     MAX_ORDER,
-    settings_record,
     UsageError,
-    _config_sets_method,
     _fail,
     _manifest,
     _out_dir,
     _write_json,
-    _write_text,
+    settings_record,
 )
 
 
