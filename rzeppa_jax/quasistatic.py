@@ -136,7 +136,7 @@ def residual(z, theta, model: Model, inertial: bool = True):
     """
     p = model.params
     if inertial:
-        g = equilibrium_residual(z, (model, theta)) * _force_scale(model)
+        g = equilibrium_residual(z, (model, theta), inline=True) * _force_scale(model)
     else:
         qk, _, _ = kinematic_reference(model, theta)
         g = static_forces(model, qk + STATE_SCALE * z, theta / p.omega_in, STATE_SCALE * z, qk)

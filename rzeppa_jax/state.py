@@ -182,6 +182,20 @@ def vector_field(theta, z, model: Model):
 
 
 def _vector_field(theta, z, model: Model):
+    # one traced sub-program for every call: a time integrator evaluates the field in many
+    # places (each stage, the Jacobian, the work accounts, the start), and tracing it once per
+    # signature instead of once per call site cut the dynamic program's tracing and lowering
+    # from 32-37 s to 13-15 s (same numbers to the bit; the compile itself changed within
+    # this machine's noise); theta as an array, so that eager calls with new numbers reuse it
+    return _vector_field_program(jnp.asarray(theta, dtype=jnp.float64), z, model)
+
+
+@eqx.filter_jit
+def _vector_field_program(theta, z, model: Model):
+    return _vector_field_inline(theta, z, model)
+
+
+def _vector_field_inline(theta, z, model: Model):
     omega = model.params.omega_in
     nq = model.contact.n_coordinates()
     qk, dqk, ddqk = kinematic_reference(model, theta)
@@ -206,13 +220,16 @@ def augmented_vector_field(theta, y, model: Model):
     return jnp.concatenate([dz, works])
 
 
-def equilibrium_residual(zpos, args):
+def equilibrium_residual(zpos, args, inline: bool = False):
     """Accelerations with the relative velocity set to zero: quasi-static balance incl. the
-    inertial loads of steady rotation."""
+    inertial loads of steady rotation.  ``inline``: trace the field in place, not as the
+    shared sub-program (the quasi-static sweep, vmapped over angles and joints, ran 2x slower
+    and compiled longer through the sub-program: 601 against 1180 joints a minute)."""
     model, theta = args
     nq = zpos.shape[0]
     z = jnp.concatenate([zpos, jnp.zeros(nq)])
-    res = vector_field(theta, z, model)[nq:]
+    field = _vector_field_inline if inline else _vector_field
+    res = field(theta, z, model)[0][nq:]
     if model.params.cage_support is CageSupport.BISECTOR:
         res = res.at[CAGE].set(zpos[CAGE])
     return res

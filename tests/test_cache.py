@@ -55,3 +55,36 @@ def test_an_explicit_equinox_setting_is_left_alone(monkeypatch):
 
     assert use_storable_checks({"EQX_ON_ERROR": "raise"}) is False
     assert use_storable_checks({"EQX_ON_ERROR": "nan"}) is True
+
+
+def test_vector_field_is_traced_once_for_every_call_site(monkeypatch):
+    """The dynamic vector field is one shared sub-program (``state._vector_field``): a
+    program that evaluates it at several places traces its body once, and eager calls with
+    other numbers (a Python float angle) reuse that trace.  Counted by how often the Python
+    body runs, which happens only while tracing: without the shared sub-program it is one
+    trace per call site (here 3), and a float angle taken as static retraces per value."""
+    import jax
+    import jax.numpy as jnp
+
+    import rzeppa_jax as rz
+    from rzeppa_jax import state
+    from rzeppa_jax.kinematics import make_model
+
+    calls = []
+    inline = state._vector_field_inline
+    monkeypatch.setattr(state, "_vector_field_inline",
+                        lambda *a: calls.append(1) or inline(*a))
+    model = make_model(rz.JointParams(), rz.paper_flatness(), 15 * rz.DEG)
+    z = jnp.zeros(30)
+
+    @jax.jit
+    def three_sites(z):
+        return (state.vector_field(0.1, z, model) + state.vector_field(0.2, z, model)
+                + state.equilibrium_residual(z[:15], (model, 0.3)).sum())
+
+    three_sites(z)
+    assert len(calls) == 1  # one trace for three call sites (each site alone traced once)
+    state.vector_field(0.4, z, model)
+    state.vector_field(0.5, z, model)
+    # same signature (a float64 angle, the same shapes): the trace is reused, whatever angle
+    assert len(calls) == 1
