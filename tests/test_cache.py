@@ -83,8 +83,11 @@ def test_vector_field_is_traced_once_for_every_call_site(monkeypatch):
                 + state.equilibrium_residual(z[:15], (model, 0.3)).sum())
 
     three_sites(z)
-    assert len(calls) == 1  # one trace for three call sites (each site alone traced once)
+    # at most one trace for three call sites (none if an earlier test in this process traced
+    # the same signature already; traced in place, it would be one per site, 3)
+    traced = len(calls)
+    assert traced <= 1
     state.vector_field(0.4, z, model)
     state.vector_field(0.5, z, model)
     # same signature (a float64 angle, the same shapes): the trace is reused, whatever angle
-    assert len(calls) == 1
+    assert len(calls) == traced
