@@ -20,6 +20,7 @@ from .errors import FIELDS as ERROR_FIELDS
 from .errors import N_BALLS, PAPER_CASES, Errors
 from .params import _RANGES, DEG, MM, RPM, CageSupport, ClearanceContact, JointParams, PaperContact
 from .quasistatic import QuasiStaticSettings
+from .dynamic import LIMITS as DYNAMIC_LIMITS
 from .simulate import SOLVERS, Method, SolverSettings
 
 
@@ -123,6 +124,16 @@ ALLOCATION_KEYS = {
     "optimiser": (str, "adam", "adam | lbfgs (optax)"),
     "max_iter": (int, 60, "iteration limit"),
 }
+# what each [allocation] key accepts (its error messages; the ranges are AllocationProblem's)
+ALLOCATION_ALLOWED = {
+    "target_pct": "a number > 0 [%]", "percentile": "a number in (0, 100)",
+    "betas_deg": "a list of angles in (0, 20) deg", "metric": ", ".join(ALLOC_METRICS),
+    "fields": "a list of " + ", ".join(TOLERANCE_KEYS), "per_groove": "true, false",
+    "cost": "reciprocal, exponential", "samples": "an integer >= 2",
+    "seed": "an integer", "confidence": "a number in (0, 1)",
+    "verify_samples": "an integer >= 2", "optimiser": "adam, lbfgs",
+    "max_iter": "an integer >= 1",
+}
 ALLOCATION_TABLES = ("lower", "upper", "cost_coefficients")
 SECTIONS = {
     "joint": set(JOINT_KEYS) | {"cage_support"},
@@ -153,12 +164,59 @@ def _suggest(key, allowed):
     return f"; did you mean '{m[0]}'?" if m else f"; allowed: {', '.join(sorted(allowed))}"
 
 
-def _number(section, key, value):
+def _range(lo, hi, lo_incl, unit, hi_incl=False):
+    u = "" if unit == "-" else f" {unit}"
+    return f"{'[' if lo_incl else '('}{lo:g}, {hi:g}{']' if hi_incl else ')'}{u}"
+
+
+def _allowed(section: str, key: str) -> str:
+    """What a key accepts, in the words of its error messages (from the same tables the
+    loader checks against)."""
+    if section == "joint":
+        if key == "articulation_deg":
+            return "[0, 2 x groove_inclination_deg) deg (there the grooves become tangent)"
+        if key == "cage_support":
+            return ", ".join(c.value for c in CageSupport)
+        lo, hi, lo_incl, _, disp = _RANGES[JOINT_KEYS[key][0]]
+        return _range(lo * disp, hi * disp, lo_incl, JOINT_KEYS[key][2])
+    if section == "contact":
+        if key == "model":
+            return ", ".join(CONTACT_MODELS)
+        _, _, unit, lo, hi = CONTACT_KEYS[key]
+        return _range(lo, hi, key != "conformity", unit)
+    if section == "errors":
+        if key == "case":
+            return ", ".join(PAPER_CASES)
+        _, _, unit, limit = ERROR_KEYS[key]
+        return (f"a list of {N_BALLS} numbers in [-{limit:g}, {limit:g}] {unit} (one per "
+                "window / groove, j = 0..5 at j x 60 deg)")
+    if section == "solver":
+        return {"method": ", ".join(METHODS), "integrator": ", ".join(sorted(SOLVERS)),
+                "inertial": "true, false"}.get(key) or DYNAMIC_LIMITS[key][1]
+    if section == "tolerances":
+        if key == "distribution":
+            return "uniform, normal"
+        limit, unit = TOLERANCE_KEYS[key][1], key.rsplit("_", 1)[1]
+        return f"one number or a list of {N_BALLS}, each in [0, {limit:g}] {unit} (half-widths)"
+    if section == "allocation":
+        return ALLOCATION_ALLOWED[key]
+    return "a number"  # the tables of [allocation.lower / upper / cost_coefficients]
+
+
+def _bad(section, key, value, problem="", allowed=None) -> ConfigError:
+    """The one form of a refused value: the key, the value as written, what is wrong (if
+    more than "not allowed") and what is allowed."""
+    what = f": {problem}" if problem else ""
+    return ConfigError(f"[{section}] {key} = {value!r}{what}; allowed: "
+                       f"{_allowed(section, key) if allowed is None else allowed}")
+
+
+def _number(section, key, value, allowed=None):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"[{section}] {key} = {value!r}: expected a number")
+        raise _bad(section, key, value, "not a number", allowed)
     v = float(value)
     if not math.isfinite(v):
-        raise ConfigError(f"[{section}] {key} = {value!r}: expected a finite number")
+        raise _bad(section, key, value, "not a finite number", allowed)
     return v
 
 
@@ -166,7 +224,7 @@ def _choice(section, key, value, allowed):
     """A named option: a string among ``allowed`` (any other type is refused by name, not by
     a TypeError from hashing a list)."""
     if not isinstance(value, str) or value not in allowed:
-        raise ConfigError(f"[{section}] {key} = {value!r}; allowed: {', '.join(allowed)}")
+        raise _bad(section, key, value, allowed=", ".join(allowed))
     return value
 
 
@@ -175,7 +233,8 @@ def _check_unknown(raw: dict):
         if section not in SECTIONS:
             raise ConfigError(f"unknown section [{section}]{_suggest(section, SECTIONS)}")
         if not isinstance(body, dict):
-            raise ConfigError(f"[{section}] must be a table of keys, got {body!r}")
+            raise ConfigError(f"[{section}] = {body!r}: not a table; allowed: a table of the "
+                              f"keys {', '.join(sorted(SECTIONS[section]))}")
         for key in body:
             if key not in SECTIONS[section]:
                 raise ConfigError(
@@ -187,19 +246,20 @@ def _joint(joint: dict, contact_body: dict):
     """[joint] and [contact] -> (JointParams, resolved dict in engineering units)."""
     kwargs, resolved_joint = {}, {}
     for key, (field, fac, unit, default) in JOINT_KEYS.items():
-        v = _number("joint", key, joint.get(key, default))
+        raw = joint.get(key, default)
+        v = _number("joint", key, raw)
         resolved_joint[key] = v
         if field is not None:
             lo, hi, lo_incl, _, disp = _RANGES[field]
             si = v * fac
-            ok = (si >= lo if lo_incl else si > lo) and si < hi
-            if not ok:
-                b = "[" if lo_incl else "("
-                raise ConfigError(
-                    f"[joint] {key} = {v:g} is out of range; allowed {b}{lo * disp:g}, "
-                    f"{hi * disp:g}) {unit}"
-                )
+            if not ((si >= lo if lo_incl else si > lo) and si < hi):
+                raise _bad("joint", key, raw, "out of range")
             kwargs[field] = si
+    rb, rg = resolved_joint["ball_radius_mm"], resolved_joint["groove_radius_mm"]
+    if not rb < rg / 2:  # JointParams checks it too, in SI and its field names
+        raise _bad("joint", "groove_radius_mm", joint.get("groove_radius_mm", rg),
+                   f"six balls of ball_radius_mm = {rb!r} overlap on that circle",
+                   f"groove_radius_mm > 2 x ball_radius_mm = {2 * rb:g} mm")
     support = _choice("joint", "cage_support", joint.get("cage_support", "free"),
                       [c.value for c in CageSupport])
     resolved_joint["cage_support"] = support
@@ -212,10 +272,11 @@ def _joint(joint: dict, contact_body: dict):
     beta_deg = resolved_joint["articulation_deg"]
     gamma2 = 2.0 * resolved_joint["groove_inclination_deg"]
     if not 0.0 <= beta_deg < gamma2:
-        raise ConfigError(
-            f"[joint] articulation_deg = {beta_deg:g} is out of range; allowed [0, {gamma2:g}) "
-            "deg (2 x groove_inclination_deg: there the grooves become tangent)"
-        )
+        gamma = joint.get("groove_inclination_deg", resolved_joint["groove_inclination_deg"])
+        raise _bad("joint", "articulation_deg", joint.get("articulation_deg", beta_deg),
+                   f"out of range for groove_inclination_deg = {gamma!r}",
+                   f"[0, {gamma2:g}) deg (2 x groove_inclination_deg: there the grooves become "
+                   "tangent)")
     return params, resolved_joint
 
 
@@ -229,16 +290,10 @@ def _errors(errs: dict):
         if key in errs:
             v = errs[key]
             if not isinstance(v, (list, tuple)) or len(v) != N_BALLS:
-                raise ConfigError(
-                    f"[errors] {key} = {v!r}: expected a list of {N_BALLS} numbers "
-                    "(one per window/groove, j = 0..5 at j x 60 deg)"
-                )
+                raise _bad("errors", key, v, f"not a list of {N_BALLS}")
             arr = np.array([_number("errors", key, x) for x in v])
             if np.any(np.abs(arr) > limit):
-                raise ConfigError(
-                    f"[errors] {key} = {arr.tolist()} is out of range; allowed "
-                    f"[-{limit:g}, {limit:g}] {unit} per entry"
-                )
+                raise _bad("errors", key, v, "out of range")
             values[field] = arr * fac
         else:
             values[field] = np.asarray(getattr(base, field))
@@ -264,17 +319,16 @@ def _solver(solver: dict):
         elif key == "inertial":
             v = solver.get(key, qs.inertial)
             if not isinstance(v, bool):
-                raise ConfigError(f"[solver] {key} = {v!r}: expected true or false")
+                raise _bad("solver", key, v)
             qkw[key] = v
         else:
             default = getattr(qs if (method == "quasistatic" and key == "samples_per_revolution")
                               else dyn, key)
             v = solver.get(key, default)
-            if typ is int:
-                if isinstance(v, bool) or not isinstance(v, int):
-                    raise ConfigError(f"[solver] {key} = {v!r}: expected an integer")
-            else:
+            if typ is float:
                 v = _number("solver", key, v)
+            if not DYNAMIC_LIMITS[key][0](v):
+                raise _bad("solver", key, v)
             skw[key] = v
             if key == "samples_per_revolution":
                 qkw[key] = v
@@ -312,7 +366,7 @@ def resolve(raw: dict | None = None, overrides: dict | None = None) -> Study:
     errors, resolved_err, case = _errors(errs)
     settings, resolved_solver = _solver(solver)
     tolerances, resolved_tol = _tolerances(merged.get("tolerances", {}))
-    allocation = _allocation(merged.get("allocation", {}))
+    allocation = _allocation(merged.get("allocation", {}), tolerances.distribution[0])
     resolved_contact = resolved_joint.pop("contact")
     resolved = {"joint": resolved_joint, "contact": resolved_contact,
                 "errors": resolved_err, "solver": resolved_solver,
@@ -329,25 +383,23 @@ def _contact(body: dict):
     if model == "paper":
         extra = sorted(k for k in body if k != "model")
         if extra:
-            raise ConfigError(f"[contact] {', '.join(extra)}: allowed only with model = "
-                              '"clearance" (the paper\'s springs have no clearance)')
+            raise _bad("contact", extra[0], body[extra[0]], "a key of the clearance model",
+                       'only with model = "clearance" (the paper\'s springs have no clearance)')
         return PaperContact(), resolved
     kw = {}
     for key, (field, fac, unit, lo, hi) in CONTACT_KEYS.items():
-        v = _number("contact", key, body.get(key, getattr(defaults, field) / fac))
-        ok = (v > lo if field == "conformity" else v >= lo) and v < hi
-        if not ok:
-            b = "(" if field == "conformity" else "["
-            raise ConfigError(f"[contact] {key} = {v:g} is out of range; allowed {b}{lo:g}, "
-                              f"{hi:g}){'' if unit == '-' else ' ' + unit}")
+        raw = body.get(key, getattr(defaults, field) / fac)
+        v = _number("contact", key, raw)
+        if not ((v > lo if field == "conformity" else v >= lo) and v < hi):
+            raise _bad("contact", key, raw, "out of range")
         kw[field] = v * fac
         resolved[key] = v
     return ClearanceContact(**kw), resolved
 
 
-def _allocation(body: dict) -> dict:
-    """Validate [allocation] (types and allowed names; ranges are checked by
-    ``AllocationProblem``, whose messages name the value) -> the resolved dict."""
+def _allocation(body: dict, distribution: str) -> dict:
+    """Validate [allocation] (types and names here; the ranges as ``AllocationProblem``
+    checks them, under the file's key names) -> the resolved dict."""
     out = {}
     for key, (typ, default, what) in ALLOCATION_KEYS.items():
         v = body.get(key, default)
@@ -356,15 +408,6 @@ def _allocation(body: dict) -> dict:
             continue
         if typ is float:
             v = _number("allocation", key, v)
-        elif typ is int:
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise ConfigError(f"[allocation] {key} = {v!r}: expected an integer ({what})")
-        elif typ is bool:
-            if not isinstance(v, bool):
-                raise ConfigError(f"[allocation] {key} = {v!r}: expected true or false")
-        elif typ is str:
-            if not isinstance(v, str):
-                raise ConfigError(f"[allocation] {key} = {v!r}: expected a string ({what})")
         elif typ is list:
             v = list(v) if isinstance(v, (list, tuple)) else [v]
             if key == "betas_deg":
@@ -372,13 +415,17 @@ def _allocation(body: dict) -> dict:
             else:
                 for x in v:
                     if not isinstance(x, str) or x not in TOLERANCE_KEYS:
-                        raise ConfigError(f"[allocation] fields: unknown tolerance {x!r}"
-                                          f"{_suggest(str(x), TOLERANCE_KEYS)}")
+                        m = difflib.get_close_matches(str(x), TOLERANCE_KEYS, n=1)
+                        raise _bad("allocation", key, x, "not a tolerance"
+                                   + (f" (did you mean '{m[0]}'?)" if m else ""))
+        elif not isinstance(v, typ) or (typ is int and isinstance(v, bool)):
+            raise _bad("allocation", key, v)
         out[key] = v
     for table in ("lower", "upper"):
         t = body.get(table, {})
         if not isinstance(t, dict):
-            raise ConfigError(f"[allocation.{table}] must be a table of tolerance keys")
+            raise ConfigError(f"[allocation.{table}] = {t!r}: not a table; allowed: a table "
+                              "of tolerance keys")
         for k, v in t.items():
             if k not in TOLERANCE_KEYS:
                 raise ConfigError(f"unknown key [allocation.{table}] {k}"
@@ -387,20 +434,28 @@ def _allocation(body: dict) -> dict:
         out[table] = {k: float(v) for k, v in t.items()}
     cc = body.get("cost_coefficients", {})
     if not isinstance(cc, dict):
-        raise ConfigError("[allocation.cost_coefficients] must hold one table per tolerance")
+        raise ConfigError(f"[allocation.cost_coefficients] = {cc!r}: not a table; allowed: "
+                          "one table of a, b, m per tolerance key")
     out["cost_coefficients"] = {}
     for k, coef in cc.items():
         if k not in TOLERANCE_KEYS:
             raise ConfigError(f"unknown key [allocation.cost_coefficients] {k}"
                               f"{_suggest(k, TOLERANCE_KEYS)}")
         if not isinstance(coef, dict):
-            raise ConfigError(f"[allocation.cost_coefficients.{k}] must be a table of a, b, m")
+            raise ConfigError(f"[allocation.cost_coefficients.{k}] = {coef!r}: not a table; "
+                              "allowed: a table of a, b, m")
         for c in coef:
             if c not in ("a", "b", "m"):
                 raise ConfigError(f"unknown key [allocation.cost_coefficients.{k}] {c}; "
                                   "allowed: a, b, m")
         out["cost_coefficients"][k] = {c: _number(f"allocation.cost_coefficients.{k}", c, x)
                                        for c, x in coef.items()}
+    from .allocate.configured import ConfiguredAllocationError, from_config
+
+    try:  # the ranges, as the allocation problem checks them (nothing is computed)
+        from_config(out, distribution)
+    except ConfiguredAllocationError as e:
+        raise ConfigError(str(e)) from None
     return out
 
 
@@ -412,21 +467,14 @@ def _tolerances(body: dict):
     values, resolved = {}, {"distribution": dist}
     for key, (default, limit) in TOLERANCE_KEYS.items():
         v = body.get(key, default)
-        unit = key.rsplit("_", 1)[1]
         if isinstance(v, (list, tuple)):
             if len(v) != N_BALLS:
-                raise ConfigError(
-                    f"[tolerances] {key} = {v!r}: expected one number or a list of {N_BALLS}"
-                )
+                raise _bad("tolerances", key, v, f"not one number or a list of {N_BALLS}")
             arr = np.array([_number("tolerances", key, x) for x in v])
         else:
             arr = np.full(N_BALLS, _number("tolerances", key, v))
         if np.any(arr < 0) or np.any(arr > limit):
-            shown = v if isinstance(v, (list, tuple)) else f"{float(v):g}"
-            raise ConfigError(
-                f"[tolerances] {key} = {shown} is out of range; allowed [0, {limit:g}] {unit} "
-                "(a half-width)"
-            )
+            raise _bad("tolerances", key, v, "out of range")
         values[key] = arr
         resolved[key] = arr.tolist() if isinstance(v, (list, tuple)) else float(arr[0])
     return ToleranceSpec.from_engineering(dist, **values), resolved

@@ -17,6 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 import optimistix as optx
 
 from .kinematics import CAGE, TWIST, CageSupport, Model
@@ -49,6 +50,23 @@ SOLVERS = {
     "kvaerno3": _kvaerno(diffrax.Kvaerno3),
     "tsit5": lambda s: diffrax.Tsit5(),
     "dopri8": lambda s: diffrax.Dopri8(),
+}
+
+
+def _integer(lo):
+    return lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= lo
+
+
+# field -> (test, what is allowed): the numeric fields' limits, checked by SolverSettings and,
+# under the configuration's key names, by the config loader (one table, so they cannot drift)
+LIMITS = {
+    **{name: (lambda v: 0.0 < float(v) <= 10.0, "a number in (0, 10]")
+       for name in ("rtol", "atol", "newton_rtol", "newton_atol")},
+    "settle_revolutions": (_integer(0), "an integer >= 0"),
+    "measure_revolutions": (_integer(1), "an integer >= 1"),
+    "samples_per_revolution": (_integer(32), "an integer >= 32 (to resolve orders up to 12 "
+                               "without aliasing)"),
+    "max_steps": (_integer(1), "an integer >= 1 (steps of the whole run)"),
 }
 
 
@@ -102,21 +120,10 @@ class SolverSettings(AbstractSolutionPath):
     progress: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
-        for name in ("rtol", "atol", "newton_rtol", "newton_atol"):
+        for name, (ok, allowed) in LIMITS.items():
             v = getattr(self, name)
-            if not isinstance(v, jax.core.Tracer) and not (0.0 < float(v) <= 10.0):
-                raise ValueError(f"SolverSettings.{name} = {v} must lie in (0, 10]")
-        if self.settle_revolutions < 0:
-            raise ValueError(f"SolverSettings.settle_revolutions = {self.settle_revolutions}; "
-                             "allowed: an integer >= 0")
-        if self.measure_revolutions < 1:
-            raise ValueError(f"SolverSettings.measure_revolutions = {self.measure_revolutions};"
-                             " allowed: an integer >= 1")
-        if self.samples_per_revolution < 32:
-            raise ValueError(
-                f"SolverSettings.samples_per_revolution = {self.samples_per_revolution}; "
-                "allowed: an integer >= 32 (to resolve orders up to 12 without aliasing)"
-            )
+            if not isinstance(v, jax.core.Tracer) and not ok(v):
+                raise ValueError(f"SolverSettings.{name} = {v!r}; allowed: {allowed}")
         if self.fixed_steps is not None and not (
             64 <= self.fixed_steps
             and self.fixed_steps * (self.settle_revolutions + self.measure_revolutions)

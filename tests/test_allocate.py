@@ -129,7 +129,7 @@ def test_upper_confidence_rank_covers():
     r2, w2 = al.quantile_weights(n, p, None)
     assert abs(np.sum(w2) - 1) < 1e-12
     assert abs(np.mean(x[:, r2] @ w2) - 0.9) < 0.0125
-    with pytest.raises(ValueError, match="use at least 299 samples"):
+    with pytest.raises(ValueError, match="allowed: at least 299 samples"):
         al.quantile_weights(100, 99.0, 0.95)
 
 

@@ -1,9 +1,10 @@
-"""Bad input never gives a traceback or a NaN (issue 8): property-based configs thrown at the
-loader and the CLI.  Every rejection must be a ConfigError whose message is one line and names
-the key (or section) and the value, and says what is allowed; the CLI turns it into exit 2."""
+"""Bad input never gives a traceback or a NaN (issues 8, 20): property-based configs thrown at
+the CLI's entry point.  Every refusal exits 2 with one line that names the key (or section), the
+value as written and what is allowed (a range, a list, or a suggestion for a misspelt key)."""
 
 import contextlib
 import io
+import json
 import math
 from pathlib import Path
 
@@ -29,6 +30,8 @@ def _toml_value(v) -> str:
         return repr(v)
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, dict):  # an inline table
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
     return "[" + ", ".join(_toml_value(x) for x in v) + "]"
 
 
@@ -65,9 +68,46 @@ def configs(draw):
     return raw
 
 
-# 1000 examples take ~3 s.  The explicit examples are bugs found by earlier random runs: a
-# list given for a named option raised TypeError (hashing), a too-small sample count said
-# neither "allowed" nor the bound
+def _value_shown(value, msg: str) -> bool:
+    """The offending value appears as written (repr of the TOML value, or of one of its
+    entries where a single entry of a list is the bad one)."""
+    def forms(v):
+        out = {repr(v)}
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            out |= {repr(float(v))}
+        return out
+
+    cands = set(forms(value))
+    if isinstance(value, list):
+        for x in value:
+            cands |= forms(x)
+    return any(c in msg for c in cands)
+
+
+def _check_refusal(raw: dict, code: int, err: str, out: str):
+    """What every refusal must say: exit 2, one line, the key (or section), the value as
+    written, and what is allowed (a range or a list after "allowed", or "did you mean" for a
+    misspelt key)."""
+    assert code == 2, (code, err)
+    assert err.startswith("rzeppa: error: ") and err.count("\n") == 0, err
+    assert "Traceback" not in err and out == "", err
+    known = {s: config.SECTIONS.get(s, set()) for s in raw}
+    misspelt = [f"[{s}]" for s in raw if s not in config.SECTIONS] + [
+        k for s, body in raw.items() for k in body if k not in known[s]]
+    if any(m in err for m in misspelt):  # an unknown key: named, with a suggestion
+        assert "did you mean '" in err or "; allowed: " in err, err
+        return
+    named = [(k, v) for body in raw.values() for k, v in body.items() if k in err]
+    assert named, err  # names a key of the file
+    assert any(_value_shown(v, err) for _, v in named), err  # and its value as written
+    assert "allowed" in err, err  # and what is allowed
+
+
+# Every example runs the CLI's entry point in-process (`rzeppa check FILE`: the loader and the
+# checks the commands make before they compute, nothing run); 1000 take ~10 s.  The explicit
+# examples are bugs found by earlier random runs: a list given for a named option raised
+# TypeError (hashing), a too-small sample count said neither "allowed" nor the bound, range
+# errors showed the value rounded (1.23456789 as 1.23457) or not at all.
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(raw=configs())
 @example(raw={"errors": {"case": []}})
@@ -76,23 +116,24 @@ def configs(draw):
 @example(raw={"allocation": {"fields": [["cage_flatness_mm"]]}})
 @example(raw={"solver": {"samples_per_revolution": 0}})
 @example(raw={"contact": {"conformity": 0.0}})  # a clearance key without the clearance model
-def test_loader_rejects_bad_configs_with_one_line_naming_the_key(raw, tmp_path_factory):
+@example(raw={"joint": {"torque_Nm": 1.23456789e9}})
+@example(raw={"allocation": {"target_pct": -1.0}})
+@example(raw={"allocation": {"samples": 8, "confidence": 0.95}})
+@example(raw={"allocation": {"betas_deg": [5.0, 25.0]}})
+def test_cli_refuses_bad_configs_with_one_line_naming_key_value_and_allowed(raw,
+                                                                          tmp_path_factory):
     path = Path(tmp_path_factory.mktemp("cfg")) / "study.toml"
     path.write_text(_toml(raw))
-    try:
-        study = config.load(path)
-    except config.ConfigError as e:
-        msg = str(e)
-        assert "\n" not in msg
-        # the key as written, or its parameter name without the unit suffix
-        named = [k for body in raw.values() for k in body
-                 if k in msg or k.rsplit("_", 1)[0] in msg] + [s for s in raw if f"[{s}]" in msg]
-        assert named, msg  # names the key or section
-        assert any(w in msg for w in ("allowed", "expected", "did you mean", "must")), msg
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(["check", str(path)])
+    if code != 0:
+        _check_refusal(raw, code, err.getvalue().strip(), out.getvalue())
         return
-    # accepted: every resolved number is finite (no NaN slips through to a result)
-    for section in ("joint", "errors", "tolerances"):
-        for k, v in study.resolved[section].items():
+    # accepted: the resolved study on stdout, every number finite (no NaN reaches a result)
+    resolved = json.loads(out.getvalue())
+    for section in ("joint", "errors", "tolerances", "allocation"):
+        for k, v in resolved[section].items():
             for x in (v if isinstance(v, list) else [v]):
                 if isinstance(x, float):
                     assert math.isfinite(x), (section, k, x)

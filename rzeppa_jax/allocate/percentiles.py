@@ -47,10 +47,18 @@ def quantile_weights(n: int, percentile: float, confidence: float | None):
     for k in range(1, n + 1):
         if _binom_cdf(k - 1, n, p) >= confidence:
             return np.array([k - 1]), np.array([1.0])
-    need = math.ceil(math.log(1.0 - confidence) / math.log(p))
     raise ValueError(
         f"{n} samples cannot bound P{percentile:g} from above with {100 * confidence:g} % "
-        f"confidence (even the largest sample is not enough); use at least {need} samples, "
-        "or a lower confidence, or confidence = None for the plain estimate"
+        f"confidence (not even the largest of them); allowed: at least "
+        f"{samples_needed(percentile, confidence)} samples, or a lower confidence, or "
+        "confidence = None for the plain estimate"
     )
+
+
+def samples_needed(percentile: float, confidence: float | None) -> int:
+    """The fewest samples whose largest bounds the ``percentile`` from above with
+    ``confidence``: P(all n below the percentile) = p^n <= 1 - c (2 without a confidence)."""
+    if confidence is None:
+        return 2
+    return max(2, math.ceil(math.log(1.0 - confidence) / math.log(percentile / 100.0)))
 

@@ -21,7 +21,7 @@ from ..kinematics import make_model
 from ..montecarlo import FIELD_KEY, SPEC_KEYS, ToleranceSpec, model_hash
 from ..units import DEG
 from .costs import ISO_2768, MODEL_UPPER, PROCESS_LIMIT, default_costs
-from .percentiles import quantile_weights
+from .percentiles import quantile_weights, samples_needed
 
 ALLOC_METRICS = ("peak_to_peak", "rms", "order_1", "order_2")
 
@@ -290,6 +290,15 @@ class InfeasibleTarget(AllocationError):
         self.tightest = tightest
 
 
+class InvalidAllocation(ValueError):
+    """A field of ``AllocationProblem`` that cannot be used: ``field``, ``value`` and what is
+    ``allowed`` kept apart, so that the config loader can name the key as its file spells it."""
+
+    def __init__(self, field: str, value, allowed: str):
+        self.field, self.value, self.allowed = field, value, allowed
+        super().__init__(f"AllocationProblem.{field} = {value!r}; allowed: {allowed}")
+
+
 @dataclasses.dataclass(frozen=True)
 class AllocationProblem:
     """What to allocate and what must hold (engineering units at this edge).
@@ -325,21 +334,21 @@ class AllocationProblem:
 
     def __post_init__(self):
         def bad(what, v, allowed):
-            raise ValueError(f"allocation {what} = {v!r}; allowed: {allowed}")
+            raise InvalidAllocation(what, v, allowed)
 
         if not (isinstance(self.target_pct, (int, float)) and math.isfinite(self.target_pct)
                 and self.target_pct > 0):
-            bad("target", self.target_pct, "a number > 0 [%]")
+            bad("target_pct", self.target_pct, "a number > 0 [%]")
         if not 0 < self.percentile < 100:
             bad("percentile", self.percentile, "0 < percentile < 100")
         betas = tuple(float(b) for b in np.atleast_1d(self.betas_deg))
         if not betas or any(not (0 < b < 20.0) for b in betas):
-            bad("beta", self.betas_deg, "angles in (0, 20) deg (2 x the groove inclination "
+            bad("betas_deg", self.betas_deg, "angles in (0, 20) deg (2 x the groove inclination "
                 "of 10 deg is the limit; at 0 the joint has no kinematic irregularity)")
         object.__setattr__(self, "betas_deg", betas)
         for f in self.fields:
             if f not in FIELDS:
-                bad("field", f, ", ".join(FIELDS))
+                bad("fields", f, ", ".join(FIELDS))
         if not self.fields:
             bad("fields", self.fields, "at least one error type")
         if self.metric not in ALLOC_METRICS:
@@ -352,10 +361,10 @@ class AllocationProblem:
                      **(self.upper or {}))
         for f in self.fields:
             if f not in costs:
-                bad(f"cost model of {f}", None, "a CostModel for every allocated type")
+                bad("costs", None, "a CostModel for every allocated type")
             lo, hi = lower[f], upper[f]
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-                bad(f"bounds of {FIELD_KEY[f]}", (lo, hi), "0 < lower < upper")
+                bad(f"lower / upper of {FIELD_KEY[f]}", [lo, hi], "0 < lower < upper, finite")
         object.__setattr__(self, "costs", costs)
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
@@ -369,7 +378,10 @@ class AllocationProblem:
         if vs == self.seed:
             bad("verify_seed", vs, "a seed other than the optimisation's (an independent check)")
         object.__setattr__(self, "verify_seed", vs)
-        quantile_weights(self.n_samples, self.percentile, self.confidence)  # enough samples?
+        need = samples_needed(self.percentile, self.confidence)
+        if self.n_samples < need:
+            bad("n_samples", self.n_samples, f"an integer >= {need} (fewer cannot bound "
+                f"P{self.percentile:g} from above with {100 * self.confidence:g} % confidence)")
 
     @property
     def target(self) -> float:

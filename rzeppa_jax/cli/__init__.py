@@ -1,5 +1,5 @@
 """Command line: ``rzeppa simulate | reproduce | montecarlo | sensitivity | allocate | report |
-init-config``.
+init-config | check``.
 
 Engineering units at this edge; exit code 2 for bad input (one-line message, no traceback),
 1 for a simulation that failed, 0 otherwise.  One module per command; this one holds the
@@ -16,6 +16,7 @@ from ._common import MAX_ORDER as MAX_ORDER
 from ._common import UsageError as UsageError
 from .allocate import allocation_markdown as allocation_markdown
 from .allocate import cmd_allocate
+from .check import cmd_check
 from .montecarlo import cmd_montecarlo
 from .report import cmd_report
 from .sensitivity import cmd_sensitivity
@@ -142,6 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
     h.set_defaults(func=cmd_report)
     c = sub.add_parser("init-config", help="print a commented TOML template")
     c.set_defaults(func=cmd_init_config)
+    k = sub.add_parser("check", help="validate a TOML study file without running it; prints "
+                       "the resolved study (defaults filled in) as JSON")
+    k.add_argument("config", metavar="FILE", help="TOML study file")
+    k.add_argument("--quiet", action="store_true", help="no 'valid' line on stderr")
+    k.set_defaults(func=cmd_check)
     return p
 
 

@@ -80,8 +80,7 @@ def allocation_markdown(rep: dict) -> str:
 def _problem(args, study):
     """(AllocationProblem, OptimiserSettings, output folder) from the study's [allocation]
     and the flags; UsageError / ValueError for bad input."""
-    from .. import allocate as al
-    from ..montecarlo import SPEC_KEYS
+    from ..allocate.configured import from_config
 
     conf = dict(study.allocation)
     flags = {"target_pct": args.target, "percentile": args.percentile,
@@ -100,34 +99,7 @@ def _problem(args, study):
                              "commas, e.g. 5,10,15") from None
     if args.fields is not None:
         conf["fields"] = [x.strip() for x in args.fields.split(",") if x.strip()]
-    for k in conf["fields"]:
-        if k not in SPEC_KEYS:
-            raise UsageError(f"unknown tolerance {k!r} in fields; allowed: "
-                             f"{', '.join(SPEC_KEYS)}")
-    fields = tuple(SPEC_KEYS[k][0] for k in conf["fields"])
-    costs = al.default_costs(conf["cost"]) if conf["cost"] in al.COST_KINDS else None
-    if costs is None:
-        raise UsageError(f"cost model {conf['cost']!r}; allowed: "
-                         f"{', '.join(al.COST_KINDS)}")
-    for k, coef in conf["cost_coefficients"].items():
-        f = SPEC_KEYS[k][0]
-        base = costs[f]
-        costs[f] = al.CostModel(conf["cost"], coef.get("a", base.a), coef.get("b", base.b),
-                                coef.get("m", base.m))
-    problem = al.AllocationProblem(
-        target_pct=conf["target_pct"], percentile=conf["percentile"],
-        betas_deg=tuple(conf["betas_deg"]), fields=fields, per_groove=conf["per_groove"],
-        distribution=study.tolerances.distribution[0], metric=conf["metric"],
-        cost_kind=conf["cost"], costs=costs,
-        lower={SPEC_KEYS[k][0]: v for k, v in conf["lower"].items()},
-        upper={SPEC_KEYS[k][0]: v for k, v in conf["upper"].items()},
-        n_samples=conf["samples"], seed=conf["seed"], confidence=conf["confidence"],
-        verify_samples=conf["verify_samples"],
-    )
-    if conf["optimiser"] not in ("lbfgs", "adam"):
-        raise UsageError(f"[allocation] optimiser = {conf['optimiser']!r}; allowed: "
-                         "adam, lbfgs")
-    opt = getattr(al.OptimiserSettings, conf["optimiser"])(max_iter=conf["max_iter"])
+    problem, opt = from_config(conf, study.tolerances.distribution[0])
     if args.resume:
         out = Path(args.out)
         if not (out / "checkpoint" / "manifest.json").exists():
