@@ -161,3 +161,48 @@ def point_contact(inv_r_x, inv_r_y, e_star) -> HertzContact:
         pressure_coefficient=c_p,
         semi_major_coefficient=c_a,
     )
+
+
+# --- Roark's tabulated form of the same theory (Young & Budynas, *Roark's Formulas for Stress
+# and Strain*, 7th ed., 2002, table 14.1, case 4, "general case of two bodies in contact") ----
+# With K_D = 1.5 / (sum of the four principal curvatures) and C_E = 1 / E*, the contact
+# ellipse c = alpha (P K_D C_E)^(1/3), d = beta (P K_D C_E)^(1/3), the peak pressure
+# sigma = 1.5 P / (pi c d) and the approach y = lambda (P^2 C_E^2 / K_D)^(1/3), where alpha,
+# beta, lambda are tabulated against cos(theta) = (B - A) / (B + A) (the gap A x^2 + B y^2).
+# The paper's eq. (2) is this law; its lambda = 0.288 is the table's row cos(theta) = 0.99.
+
+@jax.jit
+def _roark(c):
+    a_half = (1.0 - c) / (1.0 + c)  # A, with B = 1
+    k_d = 0.75 / (a_half + 1.0)  # 1.5 / (2 A + 2 B)
+    contact = point_contact(2.0, 2.0 * a_half, 1.0)  # E* = 1 / C_E = 1, P = 1
+    a, b = contact.semi_axes(1.0)
+    scale = jnp.cbrt(k_d)  # (P K_D C_E)^(1/3)
+    return jnp.stack([a / scale, b / scale, contact.deflection(1.0) * scale])
+
+
+def roark_coefficients(cos_theta: float) -> tuple[float, float, float]:
+    """Roark's (alpha, beta, lambda) at ``cos_theta`` in [0, 1), from the exact theory above
+    (host floats).  At 0 the contact is circular: (1, 1, 0.75)."""
+    c = float(cos_theta)
+    if not 0.0 <= c < 1.0:
+        raise ValueError(f"cos_theta = {c!r}; allowed: [0, 1)")
+    return tuple(float(x) for x in _roark(jnp.asarray(c)))
+
+
+_ROW_MAX = 1.0 - 1e-9  # a / b ~ 2.5e5 there, lambda 0.0025: beyond any real contact
+
+
+def roark_row(lam: float) -> float:
+    """cos(theta) of the row of Roark's table whose lambda is ``lam``, in (0.0025, 0.75]
+    (lambda falls monotonically from 0.75, the circular contact, as the ellipse lengthens):
+    bisection to 1e-12 in cos(theta)."""
+    lo, hi = 0.0, _ROW_MAX
+    lam = float(lam)
+    if not roark_coefficients(hi)[2] < lam <= 0.75:
+        raise ValueError(f"lambda = {lam!r} has no row in Roark's general case; allowed: "
+                         "(0.0025, 0.75] (0.75: a circular contact)")
+    while hi - lo > 1e-12:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if roark_coefficients(mid)[2] > lam else (lo, mid)
+    return 0.5 * (lo + hi)

@@ -30,6 +30,7 @@ from .errors import (
     paper_flatness,
 )
 from .contact import MODELS
+from .limits import CONTACT_NAMES, STATIC_PRESSURE_LIMIT_MPA
 from .params import DEG, MM, CageSupport, JointParams
 from .progress import Log
 
@@ -196,14 +197,28 @@ def contact_record(result, params: JointParams) -> dict:
 
 def pressure_record(params: JointParams, obs, sl=slice(None)) -> dict:
     """Peak Hertz contact pressure over the samples ``sl`` [MPa]: overall and by kind of
-    contact (inner flank, outer flank, cage window); None where the contact model defines no
-    contact geometry (the paper's springs)."""
+    contact (clearance model: inner flank, outer flank, cage window; the paper's springs:
+    ball-groove and cage window, by the paper's own Roark law), and a warning for each kind
+    past ISO 76's static limit; None where a contact model defines no contact geometry."""
     by_contact = params.contact.peak_pressures(params, obs, sl)
     if by_contact is None:
-        return {"peak_contact_pressure_MPa": None, "peak_contact_pressure_by_contact_MPa": None}
+        return {"peak_contact_pressure_MPa": None, "peak_contact_pressure_by_contact_MPa": None,
+                "pressure_warnings": []}
     peaks = {k: float(np.max(v)) / 1e6 for k, v in by_contact.items()}
     return {"peak_contact_pressure_MPa": max(peaks.values()),
-            "peak_contact_pressure_by_contact_MPa": peaks}
+            "peak_contact_pressure_by_contact_MPa": peaks,
+            "pressure_warnings": pressure_warnings(peaks)}
+
+
+def pressure_warnings(peaks_mpa: dict) -> list[str]:
+    """One line per kind of contact whose peak Hertz pressure [MPa] passes the static limit
+    of ball-bearing practice (ISO 76): the steel yields there, and the elastic model's answer
+    (forces, irregularity) no longer describes the joint."""
+    return [f"peak contact pressure {p:.0f} MPa at the {CONTACT_NAMES.get(k, k)} contact "
+            f"passes the static limit of ball contacts (ISO 76: "
+            f"{STATIC_PRESSURE_LIMIT_MPA:.0f} MPa): the steel yields there and the elastic "
+            "(Hertz) model no longer describes the joint"
+            for k, p in peaks_mpa.items() if p > STATIC_PRESSURE_LIMIT_MPA]
 
 
 def record(result) -> dict:

@@ -2,10 +2,12 @@
 
 import json
 
+import numpy as np
 import pytest
 
 import rzeppa_jax as rz
 from rzeppa_jax import cli, config
+from rzeppa_jax.limits import CONTACT_NAMES
 
 
 def test_simulate_writes_summary_and_figure(tmp_path, runs):
@@ -196,3 +198,64 @@ def test_progress_line_names_what_was_simulated(tmp_path, capsys, qs_runs):
     assert cli.main(["simulate", "--case", "flatness", "--method", "quasistatic", "--out",
                      str(tmp_path / "b"), "--no-report"]) == 0
     assert "simulating flatness joint, beta = 15 deg" in capsys.readouterr().err
+
+
+# Issue 20: inputs the model accepts but cannot answer physically.  Hertz pressure past ISO
+# 76's static limit (4,200 MPa) is a warning on stderr (also under --quiet), in summary.json
+# and in the report, naming the contact and the value.
+BAD_JOINTS = {
+    # an inner groove radius error of 3 mm on groove 0 (ten times the paper's): the ball is
+    # forced 3 mm into its springs, 2.8 MN; under the paper's own Roark law 13,300 MPa
+    "inner_groove_radius_3mm_15deg": ("inner_groove_radius_mm = [3.0, 0, 0, 0, 0, 0]", 15.0),
+    # the paper's flatness pattern scaled to 2 mm at 19.9 deg (near the 20 deg limit):
+    # 250 kN on a groove spring and 15,000 MPa at a cage window
+    "flatness_2mm_19.9deg": ("cage_flatness_mm = [{}]", 19.9),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_JOINTS))
+def test_pressure_past_the_static_limit_is_a_warning(tmp_path, capsys, qs_runs, name):
+    qs_runs("ideal", 15.0)  # the default quasi-static program, shared with other tests
+    line, beta = BAD_JOINTS[name]
+    flat = np.asarray(rz.paper_flatness().cage_flatness) / rz.MM * 10.0
+    cfg = tmp_path / "study.toml"
+    cfg.write_text(f"[joint]\narticulation_deg = {beta}\n[errors]\n"
+                   + line.format(", ".join(repr(float(x)) for x in flat))
+                   + "\n[solver]\nmethod = \"quasistatic\"\n")
+    assert cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "o"),
+                     "--quiet", "--no-report"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    print(name, s["peak_contact_pressure_by_contact_MPa"])
+    # the limit is passed by 40 % or more (Hertz p ~ F^(1/3): forces of 3x the limit's)
+    assert s["peak_contact_pressure_MPa"] > 1.4 * 4200
+    assert s["pressure_warnings"] and len(err) == len(s["pressure_warnings"])
+    for w, e in zip(s["pressure_warnings"], err):
+        assert e == f"rzeppa: warning: {w}"
+        kind = next(k for k, v in s["peak_contact_pressure_by_contact_MPa"].items()
+                    if f"{v:.0f} MPa" in w)  # names the value ...
+        assert f"at the {CONTACT_NAMES[kind]} contact" in w and "ISO 76: 4200 MPa" in w
+
+
+def test_paper_cases_pressure_against_the_static_limit(qs_runs, params):
+    """The paper's cases at 15 deg (printed): the ideal joint and the inclination error stay
+    well below the limit (a warning there would be a false alarm); the two cases that force
+    the zero-clearance springs are at or past it, as the clearance model says too (README,
+    "Peak contact pressure"): the shallow inner groove (+0.3 mm, an 88 kN interference) reaches
+    4,203 MPa under the paper's law (4,911 MPa in the clearance model) and the flatness case
+    4,634 MPa at a cage window (the windows of a zero-clearance cage offset by up to 0.2 mm)."""
+    from rzeppa_jax import study
+
+    got = {}
+    for case in ("ideal", "groove_inclination", "groove_radius", "flatness"):
+        rec = study.pressure_record(params, qs_runs(case, 15.0).obs)
+        got[case] = rec
+        print(case, rec["peak_contact_pressure_by_contact_MPa"], rec["pressure_warnings"])
+    # below by a factor 1.5 or more (Hertz p ~ F^(1/3): 3.4x in force), not marginal
+    for case in ("ideal", "groove_inclination"):
+        assert got[case]["peak_contact_pressure_MPa"] < 4200 / 1.5
+        assert got[case]["pressure_warnings"] == []
+    # the flatness case's window: 10 % past (4 kN against the 3.1 kN of the limit): a real
+    # excess, not the round-off of the pressure model
+    assert got["flatness"]["peak_contact_pressure_by_contact_MPa"]["cage_window"] > 4200 * 1.05
+    assert any("cage window" in w for w in got["flatness"]["pressure_warnings"])

@@ -198,8 +198,48 @@ def test_window_contact_is_the_papers_ball_cage_spring():
     assert abs(float(p.k_window) / float(p.k_ball_cage) - 1) < 1e-4
 
 
-def test_paper_contact_defines_no_pressure():
-    """The paper's springs (half-balls held on their curves) have no contact geometry, so the
-    model reports no pressure rather than an invented one."""
+# Roark's Formulas for Stress and Strain (Young & Budynas, 7th ed., 2002), table 14.1, case 4
+# (general case of two bodies in contact): alpha, beta, lambda against cos(theta), printed to
+# 3-4 digits.  The paper's eq. (2) is this law; its lambda = 0.288 is the row 0.99.
+ROARK_TABLE = {  # cos(theta): (alpha, beta, lambda)
+    0.0: (1.000, 1.000, 0.750), 0.5: (1.486, 0.717, 0.703), 0.9: (3.093, 0.461, 0.510),
+    0.98: (5.937, 0.328, 0.345), 0.99: (7.774, 0.287, 0.288),
+}
+
+
+def test_roark_coefficients_match_the_printed_table():
+    """Each coefficient within 1 % of the printed table (its rounding is <= 0.2 %), and the
+    row of the paper's lambda = 0.288 found again by bisection to the table's 3 digits."""
+    for c, ref in ROARK_TABLE.items():
+        got = cm.roark_coefficients(c)
+        for g, r in zip(got, ref):
+            assert abs(g / r - 1) < 0.01, (c, got, ref)
+    assert abs(cm.roark_row(0.288) - 0.99) < 5e-4
+    assert abs(cm.roark_coefficients(cm.roark_row(0.5))[2] - 0.5) < 1e-10  # bisection to 1e-12
+    with pytest.raises(ValueError, match="allowed: \\(0.0025, 0.75\\]"):
+        cm.roark_row(0.8)  # above the circular contact's 0.75: no such ellipse
+
+
+def test_paper_contact_pressure_is_its_own_roark_law():
+    """The paper's springs report the Hertz pressure of their own law: at a groove spring the
+    row of lambda = 0.288, 1.5 F / (pi c d) with c, d = (alpha, beta) (F K_D C_E)^(1/3), equal
+    to the elliptic theory by the other route (``point_contact`` with the curvatures that
+    K_D and cos(theta) stand for: 2 (A + B) = 1.5 / K_D, B / A = (1 + c) / (1 - c)) to 1e-9
+    (both exact; the bisection's 1e-12 in cos(theta)); at a window the circular closed form
+    p_0 = (6 F E*^2 / R^2)^(1/3) / pi (Johnson eq. 4.24) to 1e-12."""
+    from types import SimpleNamespace
+
     p = rz.JointParams()
-    assert p.contact.peak_pressures(p, None) is None
+    f_groove = np.array([[300.0, 1e3, 0.0, 5e3, 88e3, -5.0]])  # a pulling spring: no pressure
+    f_cage = np.array([[65.0, -400.0, 0.0, 1e3, 4e3, 10.0]])
+    got = p.contact.peak_pressures(p, SimpleNamespace(ball_groove_force=f_groove,
+                                                      ball_cage_force=f_cage))
+    c = cm.roark_row(0.288)
+    k_d = 1.5 / (1 / p.ball_radius + 1 / p.groove_radius)
+    a_half = 0.75 / k_d / (1 + (1 + c) / (1 - c))
+    e_star = float(p.e_star)
+    other = cm.point_contact(2 * a_half * (1 + c) / (1 - c), 2 * a_half, e_star)
+    ref = np.array([float(other.peak_pressure(max(f, 0.0))) for f in f_groove[0]])
+    np.testing.assert_allclose(got["groove"], ref, rtol=1e-9)
+    window = (6 * np.abs(f_cage[0]) * e_star**2 / p.ball_radius**2) ** (1 / 3) / math.pi
+    np.testing.assert_allclose(got["cage_window"], window, rtol=1e-12)

@@ -80,7 +80,7 @@ def test_report_escapes_user_text_and_rewrites_from_the_cli(tmp_path, qs_runs, o
     (dst / "summary.json").write_text(json.dumps(s))
     assert cli.main(["report", str(dst)]) == 0
     head = open_report(dst)["text"].split("Key numbers")[0].replace("\xa0", " ")  # nbsp
-    assert "inner flank contact, 5123 MPa" in head and "ISO 76" in head
+    assert "inner-ring flank contact, 5123 MPa" in head and "ISO 76" in head
     assert "cage window" not in head  # 900 MPa: below the limit, no warning
     assert cli.main(["report", str(src), "--out", str(tmp_path / "copy.html")]) == 0
     # an --out that cannot be written is a usage error (one line, exit 2), not a traceback

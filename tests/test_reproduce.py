@@ -203,15 +203,14 @@ def test_reproduce_compares_the_contact_models(quick_study):
                 assert c["peak_contact_force_N"] == max(c["peak_contact_force_per_ball_N"])
                 assert len(c["groove_contact_lost_deg"]) == 6
                 assert by_model[m]["irregularity_pct"]["max_abs"] >= 0
-                # Hertz pressure: the clearance model's contacts only (the springs have no
-                # contact geometry); 1 GPa at a few hundred N is the scale of the nominal
-                # flank contact (867 MPa at 266 N), so any loaded joint is above 100 MPa
-                if m == "clearance":
-                    by = c["peak_contact_pressure_by_contact_MPa"]
-                    assert set(by) == {"inner_flank", "outer_flank", "cage_window"}
-                    assert c["peak_contact_pressure_MPa"] == max(by.values()) > 100
-                else:
-                    assert c["peak_contact_pressure_MPa"] is None
+                # Hertz pressure of each kind of contact (the springs: by the paper's own
+                # Roark law); 1 GPa at a few hundred N is the scale of the nominal flank
+                # contact (867 MPa at 266 N), so any loaded joint is above 100 MPa
+                by = c["peak_contact_pressure_by_contact_MPa"]
+                kinds = ({"inner_flank", "outer_flank", "cage_window"} if m == "clearance"
+                         else {"groove", "cage_window"})
+                assert set(by) == kinds
+                assert c["peak_contact_pressure_MPa"] == max(by.values()) > 100
     flat = cmp["cases"]["flatness"]["15"]
     paper_peak = flat["paper"]["contact"]["peak_contact_force_N"]
     cl_peak = flat["clearance"]["contact"]["peak_contact_force_N"]

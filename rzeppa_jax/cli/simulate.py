@@ -123,6 +123,8 @@ def cmd_simulate(args) -> int:
     revolution_figure(result, f"Rzeppa joint: {label}", out / "revolution.png")
     _write_json(out / "run.json", _manifest(study, args, time.perf_counter() - t0))
     html = write_report(out, args)
+    for w in summary["pressure_warnings"]:  # not progress: printed under --quiet too
+        print(f"rzeppa: warning: {w}", file=sys.stderr)
     if not args.quiet:
         h = summary["ripple_harmonics"]
         k = int(np.argmax(h[1:])) + 1

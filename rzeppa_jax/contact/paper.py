@@ -35,6 +35,7 @@ from ..geometry import (
     rot_y,
     rot_z,
 )
+from .. import contact_mechanics as cm
 from ..hertz import hertz_energy_scalar, hertz_energy_vec, length_rate
 from ..kinematics import (
     CAGE,
@@ -301,6 +302,25 @@ class PaperContact(AbstractContactModel):
 
     def nominal_groove_load(self, params):
         return params.nominal_ball_groove_load
+
+    def peak_pressures(self, params, obs, sl=slice(None)) -> dict[str, np.ndarray]:
+        """Largest Hertz pressure of each ball at its groove contacts and its cage window over
+        the samples ``sl`` [Pa], by the paper's own contact law: eq. (2) is Roark's general
+        case of two bodies in contact (``contact_mechanics.roark_row``), whose lambda = 0.288
+        is the table's row cos(theta) = 0.99, and the same row's alpha = 7.77, beta = 0.287
+        give the contact ellipse c, d = (alpha, beta) (F K_D C_E)^(1/3) and the pressure
+        1.5 F / (pi c d), with the paper's K_D (eq. 4) and C_E (eq. 3).  The window (eq. 7,
+        lambda = 1.040) is Hertz's circular contact of the ball on a plane.  The springs'
+        forces include the dampers'; a pulling spring carries no pressure."""
+        alpha, beta, _ = cm.roark_coefficients(cm.roark_row(float(params.lambda_ball_groove)))
+        k_d = 1.5 / (1.0 / float(params.ball_radius) + 1.0 / float(params.groove_radius))
+        groove = np.maximum(np.asarray(obs.ball_groove_force)[sl], 0.0).max(axis=0)  # (6,)
+        axes = alpha * beta * np.cbrt(groove * k_d * float(params.c_e)) ** 2
+        window = np.abs(np.asarray(obs.ball_cage_force)[sl]).max(axis=0)
+        return {
+            "groove": np.divide(1.5 * groove, np.pi * axes, out=np.zeros(6), where=axes > 0),
+            "cage_window": float(params.window_contact.pressure_coefficient) * np.cbrt(window),
+        }
 
 
 def _outer_arrowhead(model: Model, q, qd, gen):

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 from ._model import Num
 
-# ISO 76's static load rating: a ball contact at 4,200 MPa takes a permanent deformation of
-# 1e-4 of the ball diameter (the limit ball-bearing practice designs to)
-STATIC_PRESSURE_LIMIT_MPA = 4200.0
+from ..limits import CONTACT_NAMES, STATIC_PRESSURE_LIMIT_MPA
 
 
 def has_errors(config: dict) -> bool:
@@ -49,13 +47,14 @@ def conditions(run: dict) -> str:
 
 
 def pressure_warnings(data: dict, file: str) -> list:
-    """A warning per contact whose peak Hertz pressure passes the static limit (none where the
-    contact model has no contact geometry: the paper's springs)."""
+    """A warning per kind of contact whose peak Hertz pressure passes the static limit (the
+    same test as ``study.pressure_warnings``, with the number linked to its JSON entry)."""
     by = data.get("peak_contact_pressure_by_contact_MPa") or {}
     out = []
     for contact, p in by.items():
         if p is not None and p > STATIC_PRESSURE_LIMIT_MPA:
-            out.append([f"The peak contact pressure at the {contact.replace('_', ' ')} contact, ",
+            out.append([f"The peak contact pressure at the {CONTACT_NAMES.get(contact, contact)} "
+                        "contact, ",
                         Num(p, "MPa", f"{file}#peak_contact_pressure_by_contact_MPa.{contact}"),
                         ", passes the static limit of ball-bearing practice (ISO 76: ",
                         Num(STATIC_PRESSURE_LIMIT_MPA, "MPa"), "): the steel yields there, and "
