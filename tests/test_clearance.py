@@ -47,6 +47,7 @@ ERRORS = {
     "groove_inclination": rz.paper_groove_inclination,
     "outer_radius_+0.3": lambda: rz.Errors(outer_groove_radius=jnp.zeros(6).at[0].set(0.3 * MM)),
     "inner_radius_-0.3": lambda: rz.Errors(inner_groove_radius=jnp.zeros(6).at[0].set(-0.3 * MM)),
+    "groove_radius": rz.paper_groove_radius,  # the paper's own: inner +0.3 mm, shallower
 }
 
 
@@ -107,19 +108,29 @@ def test_global_statics(statics, case):
 
 
 def test_oversized_groove_carries_no_preload(running):
-    """An outer groove 0.3 mm deeper (its medial radius +0.3 mm: the oversized groove of the
-    issue) or an inner groove 0.3 mm deeper (-0.3 mm) leaves its ball loose: with the paper's
-    springs it is a 0.3 mm interference fit (88 kN, measured); here the peak contact force
-    stays within 1.6 x the ideal joint's (the other five balls share the torque: a sixth more
-    each, 1.2 x, plus the unequal sharing of a five-ball joint; measured 1.49 x), and the loose
-    ball carries < 1 % of a sixth of the torque over the revolution (measured 0.05 %)."""
+    """An outer groove 0.3 mm deeper (its medial radius +0.3 mm) or an inner groove 0.3 mm
+    deeper (-0.3 mm) leaves its ball loose.  Not the paper's own case (inner +0.3 mm, which is
+    shallower: an interference, next test): the sign that opens the groove.  With the paper's
+    springs it is a 0.3 mm interference fit (88 kN, measured).  Here (bounds from what a
+    preload would be, not from the measured values):
+    - the peak contact force of any ball stays below what a penetration of only 10 um of one
+      inner flank carries, k (10 um)^(3/2) = 1.3 kN (measured 1.49 x the ideal joint's peak,
+      the five remaining balls sharing the torque): whatever preload is left is under 10 um
+      of the 280 um the springs take up;
+    - the loose ball carries < 1 % of a sixth of the torque (measured 0.05 %): held only by
+      the regularising spring of 1e3 N/m, whose force over the whole error and play
+      (0.32 mm) is 0.32 N, 0.014 N m at the groove radius, 0.17 % of a sixth;
+    - the other five carry the whole torque (1 %: the loose ball's share and the inertial
+      loads of steady rotation, 2e-5, README)."""
     c = ClearanceContact()
+    p = rz.JointParams(contact=c)
     ideal = running(c, "ideal", 15.0)
     peak_ideal = float(np.max(study.contact_forces_per_ball(c, ideal.obs)))
     for case in ("outer_radius_+0.3", "inner_radius_-0.3"):
         res = running(c, case, 15.0)
         per_ball = study.contact_forces_per_ball(c, res.obs)
-        assert np.max(per_ball) < 1.6 * peak_ideal, (case, np.max(per_ball) / peak_ideal)
+        assert np.max(per_ball) < float(p.k_flank(-1.0)) * (10e-6) ** 1.5, (
+            case, np.max(per_ball), np.max(per_ball) / peak_ideal)
         share = np.abs(np.asarray(res.obs.ball_torque)[:, 0])
         assert np.max(share) < 0.01 * 50.0 / 6, (case, np.max(share))
         # ... and the other five carry the whole torque between them
@@ -127,15 +138,55 @@ def test_oversized_groove_carries_no_preload(running):
         np.testing.assert_allclose(others, 50.0, rtol=1e-2)
 
 
+def test_papers_shallow_groove_is_an_interference(statics):
+    """The paper's groove radius case (inner groove 0, medial radius +0.3 mm) is the sign
+    that makes the groove shallower: 0.3 mm against 20 um of play, an interference fit.  At
+    beta = 0, pure statics, the ball's four flank forces follow from the gothic-arch geometry
+    alone: the ball centre moves radially by v until the two inner flanks (their centres
+    moved out by 0.3 mm) and the two outer ones balance, each flank's penetration the exact
+    |ball - flank centre| - (rho - R_ball) - gap and its force k delta^(3/2) (the model's k).
+    The mean of each ring's two flanks (the torque's +-340 N cancels in it to second order,
+    (340 / 47,700)^2 ~ 5e-5) equals that hand statics within 1e-3: measured 47.7 kN per flank
+    (the issue's ~102 kN was with the earlier flanks, twice as stiff: F ~ k at a given
+    penetration)."""
+    from scipy.optimize import brentq
+
+    c = ClearanceContact()
+    p = rz.JointParams(contact=c)
+    res = statics(c, "groove_radius", 0.0)
+    ff = np.asarray(res.obs.flank_force)[:, 0, :]  # ball 0: [inner -, inner +, outer -, outer +]
+    al, rb = float(p.pressure_angle), float(p.ball_radius)
+    a = (float(c.conformity) - 1.0) * rb  # rho - R_ball
+    gap = 0.5 * float(c.radial_clearance) * np.cos(al)
+    k_in, k_out, d = float(p.k_flank(-1.0)), float(p.k_flank(1.0)), 0.3e-3
+
+    def forces(v):  # radial offset v of the ball centre: inner / outer flank force, balance
+        d_in = np.hypot(a * np.sin(al), a * np.cos(al) + d - v)
+        d_out = np.hypot(a * np.sin(al), a * np.cos(al) + v)
+        f_in = k_in * max(d_in - a - gap, 0.0) ** 1.5
+        f_out = k_out * max(d_out - a - gap, 0.0) ** 1.5
+        return f_in, f_out, (f_in * (a * np.cos(al) + d - v) / d_in
+                             - f_out * (a * np.cos(al) + v) / d_out)
+
+    f_in, f_out, _ = forces(brentq(lambda v: forces(v)[2], 0.0, d, xtol=1e-15))
+    np.testing.assert_allclose(ff[:, :2].mean(axis=1), f_in, rtol=1e-3)
+    np.testing.assert_allclose(ff[:, 2:].mean(axis=1), f_out, rtol=1e-3)
+    assert f_in > 100 * float(p.nominal_flank_load)  # an interference, not a load share
+
+
 @pytest.mark.parametrize("case", ["flatness", "groove_inclination"])
 def test_lift_off_is_smooth(running, case):
     """Under the paper's flatness and inclination errors balls lose contact with the inner
     ring (its force below 1 % of the nominal) over parts of the revolution, and they unload
-    continuously: at every sample next to an open interval the force is already below 10 % of
-    that ball's peak (measured <= 3.4 %, at 2.8 deg spacing, from peaks of 0.4-3.0 kN; 8.5 %
-    with the earlier, 2x stiffer flanks), and no step between neighbouring samples exceeds
-    15 % of the peak (measured <= 8.6 %; 12 % before).  A contact law with a jump at onset
-    fails both."""
+    continuously.  The bounds are those of a Hertz contact F = k delta^(3/2) whose approach
+    varies as one harmonic of order n <= 4 over the revolution (these joints' loads vary
+    mostly at orders 1-3), sampled at d = 2 pi / 128:
+    - one sample from an onset the force is below (n d)^(3/2) = 8.8 % of the ball's peak
+      (delta rises from zero at most as delta_peak n d); measured <= 3.4 %;
+    - no step between neighbours exceeds 0.93 n d = 18 % of the peak (the largest slope of
+      (sin)^(3/2) relative to its peak, 1.5 max(sqrt(s) cos) = 0.93, for an approach that just
+      reaches zero or below); measured <= 8.6 %.
+    A contact law with a jump at onset fails the first."""
     c = ClearanceContact()
     p = rz.JointParams(contact=c)
     res = running(c, case, 15.0)
@@ -145,9 +196,10 @@ def test_lift_off_is_smooth(running, case):
     for j in range(6):
         peak = g[:, j].max()
         edges = np.flatnonzero(closed[:-1, j] != closed[1:, j])
+        n, d = 4, 2 * np.pi / res.samples_per_revolution
         for i in edges:
-            assert max(g[i, j], g[i + 1, j]) < 0.1 * peak, (j, i, g[i : i + 2, j], peak)
-        assert np.max(np.abs(np.diff(g[:, j]))) < 0.15 * peak
+            assert max(g[i, j], g[i + 1, j]) < (n * d) ** 1.5 * peak, (j, i, g[i : i + 2, j])
+        assert np.max(np.abs(np.diff(g[:, j]))) < 0.93 * n * d * peak
         n_edges += len(edges)
     assert n_edges >= 4  # measured 14 (flatness), 8 (inclination): lift-off does happen
     # and the contact record names the same intervals
