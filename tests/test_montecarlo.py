@@ -4,9 +4,11 @@ independence, resuming, the statistics against known distributions, and bad inpu
 import io
 import json
 import os
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import jax
 import numpy as np
@@ -302,3 +304,103 @@ def test_no_sample_of_an_inclination_population_is_lost():
     assert s["n_retried"] >= 1
     assert s["statistics"]["n"] == 400 and s["statistics"]["n_failed"] == 0
     assert np.all(np.isfinite(res.samples["peak_to_peak"]))
+
+
+@pytest.mark.slow  # ~4 min: three `rzeppa montecarlo` processes (one compiles, two load it)
+def test_killed_montecarlo_resumes_to_a_fresh_runs_numbers(tmp_path):
+    """Issue 20: `rzeppa montecarlo` SIGKILLed midway (not stopped cleanly) and run again with
+    --resume gives, bit for bit, the numbers of an uninterrupted run from scratch in another
+    process (determinism across processes, and no chunk lost or half-written by the kill:
+    each chunk file the kill left loads whole)."""
+    env = dict(os.environ, RZEPPA_CACHE_DIR=os.environ.get(
+        "RZEPPA_TEST_CACHE", os.path.join(__import__("tempfile").gettempdir(),
+                                          "rzeppa_jax_test_cache")))
+    base = [sys.executable, "-m", "rzeppa_jax", "montecarlo", "--method", "quasistatic",
+            "--n", "192", "--chunk-size", "8", "--seed", "3", "--quiet", "--no-report"]
+    fresh = subprocess.run(base + ["--out", str(tmp_path / "a")], env=env, capture_output=True,
+                           text=True, timeout=900)
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    out = tmp_path / "b"
+    chunks = out / "chunks"
+    proc = subprocess.Popen(base + ["--out", str(out)], env=env, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 900
+        while time.monotonic() < deadline and len(list(chunks.glob("chunk_*.npz"))) < 3:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    done = sorted(chunks.glob("chunk_*.npz"))
+    assert 3 <= len(done) < 24, len(done)  # killed midway, not after the end
+    for f in done:
+        with np.load(f) as z:  # whole: a kill during a write leaves only a .part
+            assert len(z.files) > 0
+    assert not (out / "montecarlo.json").exists()
+    resumed = subprocess.run(base + ["--out", str(out), "--resume"], env=env,
+                             capture_output=True, text=True, timeout=900)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    a, b = np.load(tmp_path / "a" / "samples.npz"), np.load(out / "samples.npz")
+    assert sorted(a.files) == sorted(b.files)
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    sa = json.loads((tmp_path / "a" / "montecarlo.json").read_text())
+    sb = json.loads((out / "montecarlo.json").read_text())
+    assert sa["statistics"] == sb["statistics"]
+
+
+def _one_type_config(tmp_path):
+    cfg = tmp_path / "mc.toml"
+    cfg.write_text("[tolerances]\ncage_flatness_mm = 0\ninner_groove_radius_mm = 0.3\n"
+                   "inner_groove_inclination_deg = 0\n")
+    return cfg
+
+
+def test_contributions_figure_only_where_estimated(tmp_path, capsys):
+    """The regression contributions need > 4 samples per active entry: 32 samples of one
+    tolerance type (six entries) have them, and contributions.png is written and named in the
+    "wrote" line; 8 samples of the paper's three types (18 entries) do not, and neither the
+    figure nor the line's mention appears (issue 20: the line named it anyway)."""
+    out = tmp_path / "one"
+    assert cli.main(["montecarlo", "--config", str(_one_type_config(tmp_path)), "--method",
+                     "quasistatic", "--n", "32", "--chunk-size", str(CHUNK), "--seed", str(SEED),
+                     "--out", str(out), "--no-report"]) == 0
+    err = capsys.readouterr().err
+    s = json.loads((out / "montecarlo.json").read_text())
+    assert s["contributions"] is not None and (out / "contributions.png").stat().st_size > 1000
+    assert "contributions.png" in err
+    out8 = tmp_path / "eight"
+    assert cli.main(["montecarlo", "--method", "quasistatic", "--n", "8", "--chunk-size",
+                     str(CHUNK), "--seed", str(SEED), "--out", str(out8), "--no-report"]) == 0
+    err8 = capsys.readouterr().err
+    assert "wrote" in err8 and "contributions.png" not in err8
+    assert not (out8 / "contributions.png").exists()
+
+
+@pytest.mark.slow  # ~3 min: compiles jax.jacfwd through the quasi-static solve
+def test_linear_check_matches_finite_differences(tmp_path):
+    """`--linear-check` (issue 20: never run before): the first-order mean square
+    sum_i t_i^2 E[xi_i^2] <G_i^2>, G the Jacobian of the irregularity trace by implicit
+    differentiation (jax.jacfwd through the quasi-static solve), equals the same sum with G
+    by central differences of the solve itself (h = 1e-7 m, 1/3000 of the tolerance:
+    truncation ~(h / 0.3 mm)^2 ~ 1e-7, the solve's round-off ~1e-12 / (2 h G) ~ 1e-6; bound
+    1e-4), through the command line."""
+    from rzeppa_jax.quasistatic import irregularity
+
+    out = tmp_path / "lin"
+    assert cli.main(["montecarlo", "--config", str(_one_type_config(tmp_path)), "--method",
+                     "quasistatic", "--n", "8", "--chunk-size", str(CHUNK), "--seed", str(SEED),
+                     "--linear-check", "--out", str(out), "--quiet", "--no-report"]) == 0
+    lin = json.loads((out / "montecarlo.json").read_text())["contributions_first_order"]
+    assert lin["share_of_mean"] == {"inner_groove_radius_mm": 1.0}
+    params, h, t = rz.JointParams(), 1e-7, 0.3 * rz.MM
+    trace = jax.jit(lambda e: irregularity(params, e, BETA)[0][:-1])
+    total = 0.0
+    for j in range(6):
+        step = np.zeros(6)
+        step[j] = h
+        g = (np.asarray(trace(rz.Errors(inner_groove_radius=step)))
+             - np.asarray(trace(rz.Errors(inner_groove_radius=-step)))) / (2 * h)
+        total += t**2 / 3 * np.mean(g**2)
+    assert abs(lin["mean_square"] / total - 1) < 1e-4, (lin["mean_square"], total)
