@@ -237,6 +237,8 @@ __all__ = [
     "Sensitivity",
     "value_and_grad",
     "metric_vector",
+    "batched_metric",
+    "batched_metric_vector",
     "component_jacobian",
     "entry_names",
     "per_unit",
@@ -248,13 +250,21 @@ def batched_metric(params: JointParams, beta, metric: Metric | None = None):
     error vectors (n, 30) [m, rad]: the same constant-step simulation, without the gradient.
     Constant steps run in lockstep, so a batch costs no more than its members: the cheap way
     to evaluate many perturbed states (finite differences, noise and Taylor checks)."""
+    metric = Metric("rms") if metric is None else metric
+    vectors = batched_metric_vector(params, beta, metric.width)
+    w = metric.weights()
+    return lambda x: vectors(x) @ w
+
+
+def batched_metric_vector(params: JointParams, beta, width: float = Metric().width):
+    """Every metric at once, (n, N_METRICS) rows of ``metric_vector`` for flat error vectors
+    (n, 30): one forward program serves every metric's finite differences, as one gradient
+    program serves every metric (a metric's value is its ``weights()`` times a row)."""
     settings = GRADIENT_SETTINGS
     spr = settings.samples_per_revolution
-    metric = Metric("rms") if metric is None else metric
-    w = metric.weights()
 
     def one(x):
         res = _simulate_program(params, _unflatten(x), beta, settings)
-        return metric_vector(res.irregularity[-spr - 1:], spr, metric.width) @ w
+        return metric_vector(res.irregularity[-spr - 1:], spr, width)
 
     return jax.jit(jax.vmap(one))

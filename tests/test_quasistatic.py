@@ -92,51 +92,92 @@ def flat(errors):
 
 
 @pytest.fixture(scope="module")
-def qs_gradient(params):
-    """RMS irregularity on the quasi-static path at 15 deg and its gradient w.r.t. the 30
-    errors by implicit differentiation, for a batch of flat error vectors (n, 30): the
-    tolerance allocation's compiled program (``allocate.SampleEvaluator``, chunks of 4; the
-    metric is a traced weight vector there), so the suite compiles one implicit-gradient
-    program, not two (each ~2.5 min)."""
+def qs_evaluator(params):
+    """The tolerance allocation's compiled value-and-gradient program
+    (``allocate.SampleEvaluator``, chunks of 4), for any of its metrics (a traced weight
+    vector there: one program serves them all): f(flat (n, 30), metric) -> (y, g)."""
     from rzeppa_jax import allocate as al
 
-    ev = al.SampleEvaluator(params, rz.QuasiStaticSettings(), "rms")
+    evaluators = {}
 
-    def f(flat):
-        y, g, ok = ev.at_errors(np.atleast_2d(flat), 15 * rz.DEG)
+    def f(flat, metric="rms"):
+        if metric not in evaluators:
+            evaluators[metric] = al.SampleEvaluator(params, rz.QuasiStaticSettings(), metric)
+        y, g, ok = evaluators[metric].at_errors(np.atleast_2d(flat), 15 * rz.DEG)
         assert ok.all()
         return y, g
 
     return f
 
 
+@pytest.fixture(scope="module")
+def qs_gradient(qs_evaluator):
+    """RMS irregularity on the quasi-static path at 15 deg and its gradient w.r.t. the 30
+    errors by implicit differentiation, for a batch of flat error vectors (n, 30): the
+    allocation's program (above), so the suite compiles one implicit-gradient program, not
+    two (each ~2.5 min)."""
+    return lambda flat: qs_evaluator(flat, "rms")
+
+
+H = 2e-9  # the central-difference step [m or rad] (see the test below)
+
+
+def _fd_check(evaluate, case, metric):
+    """(y, g, fd, floor): the metric, its implicit gradient at the paper's ``case``, central
+    differences at H and H/2 combined by Richardson extrapolation, and the differences'
+    noise floor: f converges to ~1e-13 of itself, not to round-off (the kN spring forces
+    cancel in the equilibrium residual to ~1e-13; the deviations of a run at H/4 put f's
+    noise at 3-4e-14), and the extrapolation carries (4/3) sqrt(2) / (2 (H/2)) + ... ~ 2 / H
+    of it."""
+    x0 = flat(rz.PAPER_CASES[case]())
+    hs = np.array([H, H / 2])
+    steps = np.concatenate([np.eye(30) * hh * sign for hh in hs for sign in (1, -1)])
+    y, g = evaluate(np.concatenate([x0[None], x0 + steps]), metric)
+    f = y[1:].reshape(2, 2, 30)
+    central = (f[:, 0] - f[:, 1]) / (2 * hs)[:, None]
+    return y[0], g[0], (4 * central[1] - central[0]) / 3, 2 * 1e-13 * abs(y[0]) / H
+
+
 @pytest.mark.parametrize("case", ERROR_CASES)
 @pytest.mark.xdist_group("allocation")  # the allocation's program: one worker, one compile
-def test_implicit_gradient_matches_finite_differences(qs_gradient, case):
+def test_implicit_gradient_matches_finite_differences(qs_evaluator, case):
     """d(RMS irregularity)/d(each of the 30 errors) by implicit differentiation against
-    finite differences, within 1e-5 of the gradient's largest component.
+    finite differences, each entry against its own size (issue 20: not the largest entry's,
+    which let the small entries, down to 1e-4 of the largest, go unchecked): within 1e-4 of
+    itself plus the differences' noise floor (``_assert_entries``, ``_fd_check``).
 
     The step must be small against the shortest length scale of the metric, which is not the
     size of the errors: under the paper's flatness error one ball-groove spring unloads to
     0.17 N, a deflection of only 45 nm, and the solution's sensitivity changes over that
     distance (a 1e-7 step crossed it and gave a wrong sign).  Central differences at h and
-    h/2 combined by Richardson extrapolation, h = 2e-9 (m or rad): truncation (h / 45 nm)^4
-    ~ 4e-6 before the extrapolation's own constant; the equilibria are exact to round-off
-    (Newton's last step), so f's noise of ~1e-14 relative gives ~1e-12 / h of error,
-    negligible.  The 120 perturbed values and the gradient come from one batched program."""
-    x0 = flat(rz.PAPER_CASES[case]())
-    h = 2e-9
-    steps = np.concatenate([np.eye(30) * hh * sign for hh in (h, h / 2) for sign in (1, -1)])
-    y, g = qs_gradient(np.concatenate([x0[None], x0 + steps]))
-    g = g[0]
-    f = y[1:].reshape(2, 2, 30)
-    central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
-    fd = (4 * central[1] - central[0]) / 3
-    scale = np.max(np.abs(g))
-    err = np.max(np.abs(g - fd)) / scale
-    print(f"\n{case}: max |grad - fd| / max |grad| = {err:.2e}")
-    assert scale > 0 and np.isfinite(y[0])
-    assert err < 1e-5, err
+    h/2, h = 2e-9 (m or rad), combined by Richardson extrapolation.  Measured: every entry
+    within 3.8e-5 of itself (flatness; 4.0e-5 inclination, 1.7e-6 radius).  The 120
+    perturbed values and the gradient come from one batched program."""
+    _assert_entries(*_fd_check(qs_evaluator, case, "rms"), case)
+
+
+def _assert_entries(y, g, fd, floor, label):
+    """Each entry within 1e-4 of itself (the extrapolation's truncation, ~(H / 45 nm)^4 = 4e-6
+    times its constant, up to ~25 for a curvature that changes on that scale) plus the noise
+    floor (``_fd_check``)."""
+    dev = np.abs(g - fd)
+    print(f"\n{label}: max |grad - fd| / |grad| = {np.max(dev / np.abs(g)):.2e}, floor "
+          f"{floor:.1e}; smallest entry {np.min(np.abs(g)):.2e} of the largest "
+          f"{np.max(np.abs(g)):.2e}")
+    assert np.max(np.abs(g)) > 0 and np.isfinite(y)
+    bad = dev >= 1e-4 * np.abs(g) + floor
+    assert not bad.any(), [(i, g[i], fd[i]) for i in np.flatnonzero(bad)]
+    assert floor < 1e-3 * np.min(np.abs(g))  # the floor leaves the check its teeth
+
+
+@pytest.mark.parametrize("metric", ["order_2", "peak_to_peak"])
+@pytest.mark.xdist_group("allocation")
+def test_implicit_gradient_of_other_metrics_matches_finite_differences(qs_evaluator, metric):
+    """Issue 20: not only the RMS: the order-2 amplitude and the (sampled) peak-to-peak the
+    allocation constrains, under the paper's flatness error, by the same test and bound (the
+    peak-to-peak is differentiable where its two extreme samples do not change within the
+    step, 2e-9 m against the ~50 nm on which this state's solution changes)."""
+    _assert_entries(*_fd_check(qs_evaluator, "flatness", metric), metric)
 
 
 # slow: ~640 s in the default suite (the reverse-mode and implicit-gradient compiles it needs

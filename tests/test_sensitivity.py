@@ -71,15 +71,28 @@ def _taylor_steps(case):
     return TAYLOR_START[case] * 0.5 ** np.arange(N_TAYLOR - 1)
 
 
+def rms(rows):
+    return np.asarray(rows) @ np.asarray(sz.Metric("rms").weights())
+
+
+def _richardson(values, h):
+    """Central differences at h and h/2 of the 120 perturbed values (+-h, +-h/2 per entry),
+    combined by Richardson extrapolation: the 30-entry gradient."""
+    f = np.asarray(values).reshape(2, 2, 30)
+    central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
+    return (4 * central[1] - central[0]) / 3
+
+
 @pytest.fixture(scope="module")
 def perturbed(params):
-    """RMS at every point the Taylor and the finite-difference tests of a case need: x, the
-    four Taylor steps, then x +- h e_i and x +- h/2 e_i (i = 1..30), in one call of one
-    vmapped forward program (``sz.batched_metric``: the very function the gradient program
-    differentiates, the same constant-step simulation and metric).  The batch shape is part of
+    """Every metric (``sz.metric_vector`` rows; ``rms`` below selects the RMS) at every point
+    the Taylor and the finite-difference tests of a case need: x, the four Taylor steps, then
+    x +- h e_i and x +- h/2 e_i (i = 1..30), in one call of one vmapped forward program
+    (``sz.batched_metric_vector``: the very function the gradient program differentiates, the
+    same constant-step simulation and metrics).  The batch shape is part of
     a compiled program, so one batch of 125 per case serves both tests with one compile.
     Constant steps run in lockstep: a batch costs about 0.2 s per member here."""
-    f = sz.batched_metric(params, BETA)
+    f = sz.batched_metric_vector(params, BETA)  # every metric: one program (rows @ weights)
     cache = {}
 
     def get(case):
@@ -103,7 +116,7 @@ def test_taylor_remainder_is_quadratic(base, perturbed, case):
     order, in every direction at once."""
     g = np.asarray(sz._flatten(base[case].errors))
     d, eps = _taylor_direction(), _taylor_steps(case)
-    f = perturbed(case)[:N_TAYLOR]
+    f = rms(perturbed(case)[:N_TAYLOR])
     rem = np.abs(f[1:] - f[0] - eps * (g @ d))
     ratios = rem[:-1] / rem[1:]
     print(f"\n{case}: remainders {rem}, ratios {ratios}")
@@ -120,15 +133,37 @@ def test_every_gradient_entry_matches_central_differences(base, perturbed, case)
     test with the CLI's XLA flag; 6.5e-4 .. 7.3e-4 at 1e-8, where round-off limited).  The
     120 perturbed runs go through one vmapped program (the ``perturbed`` fixture)."""
     g = np.asarray(sz._flatten(base[case].errors))
-    h = FD_STEP[case]
-    f = perturbed(case)[N_TAYLOR:].reshape(2, 2, 30)
-    central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
-    fd = (4 * central[1] - central[0]) / 3
+    fd = _richardson(rms(perturbed(case)[N_TAYLOR:]), FD_STEP[case])
     dev = np.abs(fd - g)
     rel = dev / np.abs(g)
     print(f"\n{case}: max relative deviation {rel.max():.2e} (entry "
           f"{sz.entry_names()[int(np.argmax(rel))]}), smallest entry {np.abs(g).min():.3g} "
           f"per m or rad, largest {np.abs(g).max():.3g}")
+    bad = dev >= np.maximum(1e-3 * np.abs(g), 1e-9)
+    assert not bad.any(), [(sz.entry_names()[i], fd[i], g[i]) for i in np.flatnonzero(bad)]
+
+
+@pytest.mark.parametrize("metric", [sz.Metric("order", order=2),
+                                    sz.Metric("smooth_peak_to_peak")],
+                         ids=["order_2", "smooth_peak_to_peak"])
+def test_other_metrics_gradients_match_central_differences(params, perturbed, metric):
+    """Issue 20: the order amplitude |c_2| and the smooth peak-to-peak (soft max - soft min,
+    width 1e-6), not only the RMS, against central differences of the same rows of the same
+    forward runs, under the paper's flatness error (the hardest state: a ball nearly unloads).
+    Same bound as the RMS's, 1e-3 relative or 1e-9 absolute per m or rad: |c_2| is smooth
+    where c_2 != 0 (it is 6e-4 here) on the same 50 nm scale; the soft maximum switches its
+    dominant sample over a change of the signal of ~width = 1e-6, reached at ~1e-7 m of error
+    (|dr/de| ~ 10 per m), so the step 2e-9 is 1/50 of that scale and Richardson's truncation
+    ~(1/50)^4 = 2e-7."""
+    case = "flatness"
+    g = np.asarray(sz._flatten(sz.value_and_grad(params, rz.PAPER_CASES[case](), BETA,
+                                                 metric).errors))
+    w = np.asarray(metric.weights())
+    fd = _richardson(np.asarray(perturbed(case)[N_TAYLOR:]) @ w, FD_STEP[case])
+    dev = np.abs(fd - g)
+    rel = dev / np.abs(g)
+    print(f"\n{metric.kind}: max relative deviation {rel.max():.2e} (entry "
+          f"{sz.entry_names()[int(np.argmax(rel))]}), largest entry {np.abs(g).max():.3g}")
     bad = dev >= np.maximum(1e-3 * np.abs(g), 1e-9)
     assert not bad.any(), [(sz.entry_names()[i], fd[i], g[i]) for i in np.flatnonzero(bad)]
 
