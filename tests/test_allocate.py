@@ -157,7 +157,8 @@ def test_iso_classes_and_costs():
     ({"betas_deg": (25.0,)}, "beta"),
     ({"fields": ("cage_flatness", "groove_depth")}, "field"),
     ({"lower": {"cage_flatness": 0.5}, "upper": {"cage_flatness": 0.1}}, "0 < lower < upper"),
-    ({"n_samples": 16, "percentile": 99.0, "confidence": 0.9}, "use at least 230 samples"),
+    ({"n_samples": 16, "percentile": 99.0, "confidence": 0.9},
+     "n_samples = 16; allowed: an integer >= 230"),
     ({"seed": 3, "verify_seed": 3}, "independent"),
 ])
 def test_problem_rejects_bad_input(kw, match):
