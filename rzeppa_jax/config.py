@@ -164,9 +164,9 @@ def _suggest(key, allowed):
     return f"; did you mean '{m[0]}'?" if m else f"; allowed: {', '.join(sorted(allowed))}"
 
 
-def _range(lo, hi, lo_incl, unit, hi_incl=False):
+def _range(lo, hi, lo_incl, unit):
     u = "" if unit == "-" else f" {unit}"
-    return f"{'[' if lo_incl else '('}{lo:g}, {hi:g}{']' if hi_incl else ')'}{u}"
+    return f"{'[' if lo_incl else '('}{lo:g}, {hi:g}){u}"
 
 
 def _allowed(section: str, key: str) -> str:
