@@ -29,6 +29,7 @@ Hamrock & Brewe's estimate kappa ~ (R_y/R_x)^(2/pi), differentiated implicitly.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import equinox as eqx
@@ -193,6 +194,7 @@ def roark_coefficients(cos_theta: float) -> tuple[float, float, float]:
 _ROW_MAX = 1.0 - 1e-9  # a / b ~ 2.5e5 there, lambda 0.0025: beyond any real contact
 
 
+@functools.lru_cache(maxsize=64)  # a pure function of one float: bisect once per lambda
 def roark_row(lam: float) -> float:
     """cos(theta) of the row of Roark's table whose lambda is ``lam``, in (0.0025, 0.75]
     (lambda falls monotonically from 0.75, the circular contact, as the ellipse lengthens):

@@ -4,13 +4,12 @@ write leaves a truncated one (the control: the test can tell the two apart)."""
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
+from _process import kill_when
 
 # the child writes A (small, complete), then B (~75 MB of JSON, ~1 s to encode and write), in
 # a loop, with the writer under test; the parent kills it while B is being written
@@ -36,18 +35,14 @@ def _kill_while_writing(tmp_path, atomic: bool) -> str:
                              "atomic" if atomic else "plain"], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "A"
-        a_size = path.stat().st_size
-        writing = path.with_name(path.name + ".part") if atomic else path
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # B's bytes are arriving: kill now
-            if writing.exists() and writing.stat().st_size > (0 if atomic else a_size):
-                break
-            time.sleep(0.002)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    except BaseException:
+        proc.kill()
+        raise
+    a_size = path.stat().st_size
+    writing = path.with_name(path.name + ".part") if atomic else path
+    # B's bytes are arriving: kill now
+    kill_when(proc, lambda: writing.exists()
+              and writing.stat().st_size > (0 if atomic else a_size), timeout=60, poll=0.002)
     return path.read_text()
 
 

@@ -4,17 +4,16 @@ independence, resuming, the statistics against known distributions, and bad inpu
 import io
 import json
 import os
-import signal
 import subprocess
 import sys
 import textwrap
-import time
 
 import jax
 import numpy as np
 import pytest
 
 import rzeppa_jax as rz
+from _process import kill_when
 from rzeppa_jax import cli
 from rzeppa_jax import montecarlo as mc
 
@@ -322,16 +321,8 @@ def test_killed_montecarlo_resumes_to_a_fresh_runs_numbers(tmp_path):
     assert fresh.returncode == 0, fresh.stderr[-3000:]
     out = tmp_path / "b"
     chunks = out / "chunks"
-    proc = subprocess.Popen(base + ["--out", str(out)], env=env, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 900
-        while time.monotonic() < deadline and len(list(chunks.glob("chunk_*.npz"))) < 3:
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc = subprocess.Popen(base + ["--out", str(out)], env=env, stderr=subprocess.DEVNULL)
+    kill_when(proc, lambda: len(list(chunks.glob("chunk_*.npz"))) >= 3, timeout=900, poll=0.05)
     done = sorted(chunks.glob("chunk_*.npz"))
     assert 3 <= len(done) < 24, len(done)  # killed midway, not after the end
     for f in done:
