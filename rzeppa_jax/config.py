@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from .allocate import ALLOC_METRICS
+from .allocate.configured import CONFIG_KEY, CONFIGURED_ALLOWED
+from .allocate.problem import ALLOWED
 from .errors import FIELDS as ERROR_FIELDS
 from .errors import N_BALLS, PAPER_CASES, Errors
 from .params import _RANGES, DEG, MM, RPM, CageSupport, ClearanceContact, JointParams, PaperContact
@@ -99,6 +101,20 @@ SOLVER_KEYS = {
     "inertial": bool,  # quasistatic only: include the inertial loads of steady rotation
 }
 METHODS = [m.value for m in Method]
+SOLVER_DOC = {
+    "method": "solution path: dynamic (time integration) or quasistatic (equilibrium sweep)",
+    "integrator": "dynamic: the diffrax solver",
+    "rtol": "dynamic: relative tolerance of the step-size control",
+    "atol": "dynamic: absolute tolerance of the step-size control (state in 1 urad units)",
+    "newton_rtol": "dynamic: relative tolerance of the implicit stages' Newton iterations",
+    "newton_atol": "dynamic: absolute tolerance of the implicit stages' Newton iterations",
+    "settle_revolutions": "dynamic: revolutions integrated and discarded before measuring",
+    "measure_revolutions": "dynamic: revolutions measured",
+    "samples_per_revolution": "output grid per revolution (default 360 dynamic, 128 "
+    "quasistatic)",
+    "max_steps": "dynamic: step limit of the whole run",
+    "inertial": "quasistatic: include the inertial loads of steady rotation",
+}
 # [tolerances] (Monte Carlo, allocation): half-width per error type, one number for all six
 # windows / grooves or a list of six; default: the paper's error sizes (ToleranceSpec.paper).
 TOLERANCE_KEYS = {
@@ -108,60 +124,46 @@ TOLERANCE_KEYS = {
     "inner_groove_inclination_deg": (0.5, 5.0),
     "outer_groove_inclination_deg": (0.0, 5.0),
 }
+TOLERANCE_DOC = {
+    "distribution": "uniform in [-t, t], or normal with t = 3 sigma",
+    "cage_flatness_mm": "half-width t of the cage-window flatness errors",
+    "inner_groove_radius_mm": "half-width t of the inner-ring groove-radius errors",
+    "outer_groove_radius_mm": "half-width t of the outer-ring groove-radius errors",
+    "inner_groove_inclination_deg": "half-width t of the inner-ring groove-inclination errors",
+    "outer_groove_inclination_deg": "half-width t of the outer-ring groove-inclination errors",
+}
+ERROR_DOC = {
+    "case": "preset errors: one of the paper's cases (explicit lists below override it)",
+    "cage_flatness_mm": "flatness error of cage window j (eq. 13), six values",
+    "inner_groove_radius_mm": "radius error of inner-ring groove j (eq. 11), six values",
+    "outer_groove_radius_mm": "radius error of outer-ring groove j (eq. 11), six values",
+    "inner_groove_inclination_deg": "inclination error of inner-ring groove j (eq. 12)",
+    "outer_groove_inclination_deg": "inclination error of outer-ring groove j (eq. 12)",
+}
 # [allocation] (rzeppa allocate): key -> (type, default, what is allowed)
 ALLOCATION_KEYS = {
     "target_pct": (float, 0.1, "target irregularity [%] at the percentile, > 0"),
     "percentile": (float, 99.0, "percentile of the joints that must meet it, (0, 100)"),
     "betas_deg": (list, [5.0, 10.0, 15.0], "articulation angles [deg] that must all meet it"),
-    "metric": (str, "peak_to_peak", " | ".join(ALLOC_METRICS)),
+    "metric": (str, "peak_to_peak", "the irregularity metric whose percentile is bounded"),
     "fields": (list, list(TOLERANCE_KEYS), "the tolerances allocated (others: made exactly)"),
     "per_groove": (bool, False, "one tolerance per window / groove instead of one per type"),
-    "cost": (str, "reciprocal", "cost model: reciprocal (a + b/t) | exponential (a + b exp(-m t))"),
+    "cost": (str, "reciprocal", "cost model: reciprocal (a + b/t) or exponential (a + b exp(-m t))"),
     "samples": (int, 64, "Monte Carlo samples per angle in the optimisation (common numbers)"),
     "seed": (int, 0, "PRNG seed of the optimisation samples"),
     "confidence": (float, None, "bound the percentile from above with this confidence (0, 1)"),
     "verify_samples": (int, 512, "fresh samples per angle for the verification"),
-    "optimiser": (str, "adam", "adam | lbfgs (optax)"),
+    "optimiser": (str, "adam", "the optax optimiser"),
     "max_iter": (int, 60, "iteration limit"),
 }
-# what each [allocation] key accepts (its error messages; the ranges are AllocationProblem's)
+# what each [allocation] key accepts (its error messages): AllocationProblem's own words for
+# the fields it checks, under the file's names; the rest are the loader's
 ALLOCATION_ALLOWED = {
-    "target_pct": "a number > 0 [%]", "percentile": "a number in (0, 100)",
-    "betas_deg": "a list of angles in (0, 20) deg", "metric": ", ".join(ALLOC_METRICS),
+    **{CONFIG_KEY.get(f, f): words for f, words in ALLOWED.items()},
     "fields": "a list of " + ", ".join(TOLERANCE_KEYS), "per_groove": "true, false",
-    "cost": "reciprocal, exponential", "samples": "an integer >= 2",
-    "seed": "an integer", "confidence": "a number in (0, 1)",
-    "verify_samples": "an integer >= 2", "optimiser": "adam, lbfgs",
-    "max_iter": "an integer >= 1",
+    "cost": "reciprocal, exponential", "seed": "an integer", **CONFIGURED_ALLOWED,
 }
 ALLOCATION_TABLES = ("lower", "upper", "cost_coefficients")
-SECTIONS = {
-    "joint": set(JOINT_KEYS) | {"cage_support"},
-    "contact": set(CONTACT_KEYS) | {"model"},
-    "errors": set(ERROR_KEYS) | {"case"},
-    "solver": set(SOLVER_KEYS),
-    "tolerances": set(TOLERANCE_KEYS) | {"distribution"},
-    "allocation": set(ALLOCATION_KEYS) | set(ALLOCATION_TABLES),
-}
-
-
-@dataclasses.dataclass(frozen=True)
-class Study:
-    """A resolved study: SI pytrees plus the resolved config (engineering units) it came from."""
-
-    params: JointParams
-    errors: Errors
-    beta: float  # rad
-    settings: SolverSettings | QuasiStaticSettings
-    case: str
-    resolved: dict
-    tolerances: "ToleranceSpec | None" = None
-    allocation: dict | None = None  # resolved [allocation], engineering units
-
-
-def _suggest(key, allowed):
-    m = difflib.get_close_matches(key, sorted(allowed), n=1)
-    return f"; did you mean '{m[0]}'?" if m else f"; allowed: {', '.join(sorted(allowed))}"
 
 
 def _range(lo, hi, lo_incl, unit):
@@ -169,9 +171,8 @@ def _range(lo, hi, lo_incl, unit):
     return f"{'[' if lo_incl else '('}{lo:g}, {hi:g}){u}"
 
 
-def _allowed(section: str, key: str) -> str:
-    """What a key accepts, in the words of its error messages (from the same tables the
-    loader checks against)."""
+def _allowed_words(section: str, key: str) -> str:
+    """What a key accepts, from the same range tables the loader checks against."""
     if section == "joint":
         if key == "articulation_deg":
             return "[0, 2 x groove_inclination_deg) deg (there the grooves become tangent)"
@@ -199,8 +200,98 @@ def _allowed(section: str, key: str) -> str:
         limit, unit = TOLERANCE_KEYS[key][1], key.rsplit("_", 1)[1]
         return f"one number or a list of {N_BALLS}, each in [0, {limit:g}] {unit} (half-widths)"
     if section == "allocation":
+        if key in ALLOCATION_TABLES:
+            return ("a table of [tolerances] keys = a table of a, b, m" if key ==
+                    "cost_coefficients" else "a table of [tolerances] keys = numbers")
         return ALLOCATION_ALLOWED[key]
-    return "a number"  # the tables of [allocation.lower / upper / cost_coefficients]
+    raise KeyError((section, key))
+
+
+@dataclasses.dataclass(frozen=True)
+class Key:
+    """One key of the study file: its unit, default (engineering units, as the loader
+    resolves it; None: unset), what it accepts (the words of its error messages) and what it
+    means.  ``KEYS`` holds every key the loader accepts; the messages, ``rzeppa init-config``
+    and the documentation's configuration reference are all written from it."""
+
+    section: str
+    name: str
+    unit: str  # "-": dimensionless or a name
+    default: object
+    allowed: str
+    doc: str
+
+
+def _unit_of(key: str) -> str:
+    suffix = key.rsplit("_", 1)[-1]
+    return {"mm": "mm", "deg": "deg", "pct": "%"}.get(suffix, "-")
+
+
+def _build_keys() -> dict:
+    rows = []
+
+    def add(section, name, unit, default, doc):
+        rows.append(Key(section, name, unit, default, _allowed_words(section, name), doc))
+
+    for key, (_, _, unit, default) in JOINT_KEYS.items():
+        add("joint", key, unit, default, JOINT_DOC[key])
+    add("joint", "cage_support", "-", "free", JOINT_DOC["cage_support"])
+    add("contact", "model", "-", "paper", CONTACT_DOC["model"])
+    cdef = ClearanceContact()
+    for key, (field, fac, unit, _, _) in CONTACT_KEYS.items():
+        add("contact", key, unit, float(getattr(cdef, field)) / fac, CONTACT_DOC[key])
+    add("errors", "case", "-", "ideal", ERROR_DOC["case"])
+    for key, (_, _, unit, _) in ERROR_KEYS.items():
+        add("errors", key, unit, [0.0] * N_BALLS, ERROR_DOC[key])
+    d, q = SolverSettings(), QuasiStaticSettings()
+    solver_defaults = {"method": Method.DYNAMIC.value, "integrator": d.solver,
+                       "inertial": q.inertial}
+    for key in SOLVER_KEYS:
+        add("solver", key, "-", solver_defaults.get(key, getattr(d, key, None)),
+            SOLVER_DOC[key])
+    add("tolerances", "distribution", "-", "uniform", TOLERANCE_DOC["distribution"])
+    for key, (default, _) in TOLERANCE_KEYS.items():
+        add("tolerances", key, _unit_of(key), default, TOLERANCE_DOC[key])
+    for key, (_, default, what) in ALLOCATION_KEYS.items():
+        add("allocation", key, "deg" if key == "betas_deg" else _unit_of(key), default, what)
+    for key, what in (("lower", "per tolerance: process limit (default 0.005 mm, 0.01 deg)"),
+                      ("upper", "per tolerance: upper bound (default ISO 2768-1 class v)"),
+                      ("cost_coefficients", "per tolerance: the cost model's a, b, m "
+                       "(illustrative defaults: a = 0.5, b = 0.5 x the ISO m limit)")):
+        add("allocation", key, "-", {}, what)
+    return {(k.section, k.name): k for k in rows}
+
+
+KEYS = _build_keys()
+# section -> the keys it accepts
+SECTIONS = {k.section: set() for k in KEYS.values()}
+for _k in KEYS.values():
+    SECTIONS[_k.section].add(_k.name)
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A resolved study: SI pytrees plus the resolved config (engineering units) it came from."""
+
+    params: JointParams
+    errors: Errors
+    beta: float  # rad
+    settings: SolverSettings | QuasiStaticSettings
+    case: str
+    resolved: dict
+    tolerances: "ToleranceSpec | None" = None
+    allocation: dict | None = None  # resolved [allocation], engineering units
+
+
+def _suggest(key, allowed):
+    m = difflib.get_close_matches(key, sorted(allowed), n=1)
+    return f"; did you mean '{m[0]}'?" if m else f"; allowed: {', '.join(sorted(allowed))}"
+
+
+def _allowed(section: str, key: str) -> str:
+    """What a key accepts, in the words of its error messages: the key table's entry."""
+    k = KEYS.get((section, key))
+    return k.allowed if k is not None else "a number"  # inside [allocation.lower / upper / ...]
 
 
 def _bad(section, key, value, problem="", allowed=None) -> ConfigError:

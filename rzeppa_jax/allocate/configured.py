@@ -9,6 +9,8 @@ from .problem import AllocationProblem, InvalidAllocation
 
 # AllocationProblem's field -> the [allocation] key that sets it (where the names differ)
 CONFIG_KEY = {"n_samples": "samples", "cost_kind": "cost"}
+# what the keys checked here (not by AllocationProblem) accept, in the loader's messages too
+CONFIGURED_ALLOWED = {"optimiser": "adam, lbfgs", "max_iter": "an integer >= 1"}
 
 
 class ConfiguredAllocationError(ValueError):
@@ -39,9 +41,11 @@ def from_config(conf: dict, distribution: str):
         except ValueError as e:
             raise ConfiguredAllocationError(f"cost_coefficients.{k}", coef, str(e)) from None
     if conf["optimiser"] not in ("lbfgs", "adam"):
-        raise ConfiguredAllocationError("optimiser", conf["optimiser"], "adam, lbfgs")
+        raise ConfiguredAllocationError("optimiser", conf["optimiser"],
+                                        CONFIGURED_ALLOWED["optimiser"])
     if conf["max_iter"] < 1:
-        raise ConfiguredAllocationError("max_iter", conf["max_iter"], "an integer >= 1")
+        raise ConfiguredAllocationError("max_iter", conf["max_iter"],
+                                        CONFIGURED_ALLOWED["max_iter"])
     try:
         problem = AllocationProblem(
             target_pct=conf["target_pct"], percentile=conf["percentile"],

@@ -290,6 +290,20 @@ class InfeasibleTarget(AllocationError):
         self.tightest = tightest
 
 
+# what each checked field accepts: the words of the refusals here and of the config loader's
+# (under the file's key names), so that the two cannot drift
+ALLOWED = {
+    "target_pct": "a number > 0 [%]",
+    "percentile": "a number in (0, 100)",
+    "betas_deg": "a list of angles in (0, 20) deg (2 x the groove inclination of 10 deg is "
+    "the limit; at 0 the joint has no kinematic irregularity)",
+    "metric": ", ".join(ALLOC_METRICS),
+    "n_samples": "an integer >= 2",
+    "verify_samples": "an integer >= 2",
+    "confidence": "a number in (0, 1), or unset (None: the sample percentile)",
+}
+
+
 class InvalidAllocation(ValueError):
     """A field of ``AllocationProblem`` that cannot be used: ``field``, ``value`` and what is
     ``allowed`` kept apart, so that the config loader can name the key as its file spells it."""
@@ -338,13 +352,12 @@ class AllocationProblem:
 
         if not (isinstance(self.target_pct, (int, float)) and math.isfinite(self.target_pct)
                 and self.target_pct > 0):
-            bad("target_pct", self.target_pct, "a number > 0 [%]")
+            bad("target_pct", self.target_pct, ALLOWED["target_pct"])
         if not 0 < self.percentile < 100:
-            bad("percentile", self.percentile, "0 < percentile < 100")
+            bad("percentile", self.percentile, ALLOWED["percentile"])
         betas = tuple(float(b) for b in np.atleast_1d(self.betas_deg))
         if not betas or any(not (0 < b < 20.0) for b in betas):
-            bad("betas_deg", self.betas_deg, "angles in (0, 20) deg (2 x the groove inclination "
-                "of 10 deg is the limit; at 0 the joint has no kinematic irregularity)")
+            bad("betas_deg", self.betas_deg, ALLOWED["betas_deg"])
         object.__setattr__(self, "betas_deg", betas)
         for f in self.fields:
             if f not in FIELDS:
@@ -352,7 +365,7 @@ class AllocationProblem:
         if not self.fields:
             bad("fields", self.fields, "at least one error type")
         if self.metric not in ALLOC_METRICS:
-            bad("metric", self.metric, ", ".join(ALLOC_METRICS))
+            bad("metric", self.metric, ALLOWED["metric"])
         if self.distribution not in ("uniform", "normal"):
             bad("distribution", self.distribution, "uniform, normal")
         costs = default_costs(self.cost_kind) if self.costs is None else dict(self.costs)
@@ -369,11 +382,11 @@ class AllocationProblem:
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
         if not isinstance(self.n_samples, int) or self.n_samples < 2:
-            bad("n_samples", self.n_samples, "an integer >= 2")
+            bad("n_samples", self.n_samples, ALLOWED["n_samples"])
         if not isinstance(self.verify_samples, int) or self.verify_samples < 2:
-            bad("verify_samples", self.verify_samples, "an integer >= 2")
+            bad("verify_samples", self.verify_samples, ALLOWED["verify_samples"])
         if self.confidence is not None and not 0 < self.confidence < 1:
-            bad("confidence", self.confidence, "None or 0 < confidence < 1")
+            bad("confidence", self.confidence, ALLOWED["confidence"])
         vs = self.seed + 1_000_003 if self.verify_seed is None else self.verify_seed
         if vs == self.seed:
             bad("verify_seed", vs, "a seed other than the optimisation's (an independent check)")
