@@ -3,7 +3,7 @@
     python experiments/bench_latency.py                       # every command below
     python experiments/bench_latency.py --only simulate simulate-qs
 
-Each command of the README's "Commands" section runs twice in a fresh process: first with an
+Each command of docs/guides/commands.md runs twice in a fresh process: first with an
 empty compilation cache (a new ``RZEPPA_CACHE_DIR``), then with the cache that run left and
 other numbers (another angle or seed: the same programs, other inputs).  Printed per run: the
 wall time, and from JAX's own compile-time events (``jax.monitoring``) the seconds spent

@@ -4,7 +4,7 @@ Reverse-mode gradient at one of the paper's error states (15 deg) against Richar
 differences (h and h/2) at several steps h, all 30 entries in one vmapped forward program of
 the gradient's own constant-step simulation.  Prints, per h, the deviation of the smallest
 entries (per mm or deg) and the largest relative deviation of the others: the measurements
-behind the steps tests/test_sensitivity.py uses (README, "Sensitivities").
+behind the steps tests/test_sensitivity.py uses (docs/guides/sensitivity.md).
 
     python experiments/fd_small_entries.py --case flatness --steps 5e-10,2e-9,1e-8   # ~6 min
 """

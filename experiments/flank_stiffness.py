@@ -9,7 +9,7 @@ rotation, or ``--statics`` without) for the ideal joint and the paper's
 three errors at 15 deg, and writes the flank stiffnesses, the irregularity's RMS, peak-to-peak
 and orders 1-12, the peak contact force and (where the checkout has it) the peak contact
 pressure.  Run it on two checkouts (e.g. the previous commit in a ``git worktree``) and
-``--compare`` prints the relative changes; the README's clearance section quotes them.
+``--compare`` prints the relative changes; docs/guides/clearance.md quotes them.
 """
 
 from __future__ import annotations

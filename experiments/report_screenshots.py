@@ -1,4 +1,4 @@
-"""Screenshots of report.html for the README (docs/figures/report_<kind>.png).
+"""Screenshots of report.html for the documentation (docs/figures/report_<kind>.png).
 
     python experiments/report_screenshots.py RESULTS_DIR [RESULTS_DIR ...] [--out docs/figures]
 

@@ -1,7 +1,7 @@
 """rzeppa_jax: a differentiable multibody model of the Rzeppa constant-velocity joint.
 
 Model: Valentini (2013), penalty (Hertz-spring) connections in place of redundant constraints,
-integrated with diffrax in float64.  See README.md and shared MODEL.md for the physics.
+integrated with diffrax in float64.  See docs/model.md for the physics.
 """
 
 from . import _x64  # noqa: F401  (float64 before anything else)

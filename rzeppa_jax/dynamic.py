@@ -77,16 +77,16 @@ class SolverSettings(AbstractSolutionPath):
 
     rtol, atol: step-size control of the scaled state (atol in units of STATE_SCALE = 1 urad,
         and 1 urad of dq/dtheta, i.e. 1e-6 of irregularity).  The defaults reach the noise floor
-        of the ideal joint (every non-6x order below 1e-9; README, "Accuracy").
+        of the ideal joint (every non-6x order below 1e-9; docs/validation.md, "Accuracy").
     newton_rtol, newton_atol: tolerances of the implicit stages' chord iterations, set on
         purpose rather than inherited from the step controller.  diffrax stops the chord
         iteration when the predicted remaining error is below kappa = 0.01 times this scale;
         inherited tolerances (1e-6) made most steps fail to converge and be rejected (7000
-        steps per revolution instead of ~700, README "Speed").
+        steps per revolution instead of ~700, docs/performance.md).
     solver: a diffrax solver object (e.g. ``diffrax.Kvaerno4(root_finder=...)``: then its own
         root finder's tolerances apply, not newton_rtol / newton_atol), or the name of one at
         the configuration edge: "kvaerno4" (default, implicit, L-stable ESDIRK), "kvaerno5",
-        "kvaerno3", or the explicit "tsit5" / "dopri8" (see README for when each is the right
+        "kvaerno3", or the explicit "tsit5" / "dopri8" (see docs/performance.md for when each is the right
         choice).
     settle_revolutions: revolutions integrated and discarded before measuring, so that the
         start-up transient (mainly the outer-ring torsional mode, ~3 kHz, about 1.5 % of
@@ -96,7 +96,7 @@ class SolverSettings(AbstractSolutionPath):
     checkpoints: reverse-mode memory of ``diffrax.RecursiveCheckpointAdjoint``: k stores k
         states and recomputes the rest; ``max_steps`` stores every step (nothing
         recomputed); None is diffrax's default, about sqrt(2 max_steps) states, so that each
-        step is recomputed at most once (see ``sensitivity`` and README for the measured
+        step is recomputed at most once (see ``sensitivity`` and docs/guides/sensitivity.md for the measured
         trade-off).
     fixed_steps: if set, that many constant steps per revolution instead of step-size
         control (rtol / atol then unused): the solution is then a smooth function of every

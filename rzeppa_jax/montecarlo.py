@@ -376,7 +376,7 @@ def monte_carlo(
     spec: ToleranceSpec,
     n: int,
     seed: int = 0,
-    beta=15.0 * DEG,
+    beta: float = 15.0 * DEG,
     params: JointParams | None = None,
     settings=None,
     chunk_size: int = 16,

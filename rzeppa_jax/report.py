@@ -200,7 +200,7 @@ def contact_discussion(cmp: dict) -> list[str]:
         f"window play {c['window_clearance_mm']:g} mm, flank conformity {c['conformity']:g}): "
         + "; ".join(parts) + ". Where a ball cannot reach a flank it carries nothing, where "
         "a groove is too shallow for its play it is an interference in either model (see "
-        "README, \"Contact with clearance\")."
+        "the documentation, \"Contact with clearance\")."
     ]
 
 

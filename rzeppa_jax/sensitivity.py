@@ -46,8 +46,8 @@ N_METRICS = _IM + MAX_ORDER
 # discontinuous dependence through the accepted steps (measured: finite differences of the
 # adaptive solution at rtol 1e-7 scatter by 1e-2 .. 1 relative).  8448 steps per revolution
 # hold the RMS within 3.4e-6 of an rtol-1e-10 adaptive reference for the paper's errors and
-# for 1 mm flatness / 2 deg inclination ones (experiments/bench_sensitivity.py, README
-# "Sensitivities").
+# for 1 mm flatness / 2 deg inclination ones (experiments/bench_sensitivity.py,
+# docs/guides/sensitivity.md).
 GRADIENT_SETTINGS = SolverSettings(
     solver="tsit5", settle_revolutions=0, measure_revolutions=1, samples_per_revolution=64,
     fixed_steps=8448, max_steps=8448 + 16, checkpoints=None,

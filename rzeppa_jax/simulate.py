@@ -75,7 +75,7 @@ def _path(settings) -> AbstractSolutionPath:
 def simulate(
     params: JointParams | None = None,
     errors: Errors | None = None,
-    beta=15.0 * DEG,
+    beta: float = 15.0 * DEG,
     settings: AbstractSolutionPath | Method | None = None,
     *,
     throw: bool = True,

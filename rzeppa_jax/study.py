@@ -365,7 +365,7 @@ def _contact_comparison(run, out, plan: StudyPlan, params, errors, contact_fn,
     """The same cases at the same angles with the other contact model (the paper's springs
     or the clearance model): irregularity, loads, peak contact forces, lift-off
     (``contact_fn``, if given, runs both: the full dynamic study compares on the
-    quasi-static path, see README "Contact with clearance")."""
+    quasi-static path, see docs/guides/clearance.md)."""
     other = next(m() for name, m in MODELS.items() if name != params.contact.name)
     p_other = dataclasses.replace(params, contact=other)
     cmp: dict = {"models": [params.contact.name, other.name],

@@ -5,8 +5,7 @@ resolved on the loaded flanks at the pressure angle), global statics (input torq
 secondary torque T tan(beta/2), eq. 10), the geometry of an oversized groove (a ball that
 cannot reach the inner ring's flank carries no torque), and the paper's model for contrast.
 Quasi-static solutions (one program for the statics, one with the inertial loads); the
-dynamic-versus-quasi-static and gradient checks are slow (see README, "Contact with
-clearance").
+dynamic-versus-quasi-static and gradient checks are slow (see docs/guides/clearance.md).
 """
 
 import json
@@ -121,7 +120,7 @@ def test_oversized_groove_carries_no_preload(running):
       the regularising spring of 1e3 N/m, whose force over the whole error and play
       (0.32 mm) is 0.32 N, 0.014 N m at the groove radius, 0.17 % of a sixth;
     - the other five carry the whole torque (1 %: the loose ball's share and the inertial
-      loads of steady rotation, 2e-5, README)."""
+      loads of steady rotation, 2e-5, docs/guides/clearance.md)."""
     c = ClearanceContact()
     p = rz.JointParams(contact=c)
     ideal = running(c, "ideal", 15.0)
@@ -274,7 +273,7 @@ def test_clearance_eom_matches_autodiff_lagrangian(case):
     "and order 4 25 % below the quasi-static path), so a one-revolution comparison passes or "
     "fails with the round-off: it failed (+3.2 / -5.3 / -43 %) and, after a change that only "
     "reordered floating-point operations, passed in CI. A check of a non-periodic motion needs "
-    "another form; see README, 'Contact with clearance'"))
+    "another form; see docs/guides/clearance.md"))
 def test_dynamic_matches_quasistatic_under_lift_off(running):
     """Paper's flatness error, 15 deg, where balls lose and regain contact: the time
     integration agrees with the quasi-static path on the dominant orders 2, 3 and 4 within 4 %

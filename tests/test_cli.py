@@ -240,7 +240,7 @@ def test_pressure_past_the_static_limit_is_a_warning(tmp_path, capsys, qs_runs, 
 def test_paper_cases_pressure_against_the_static_limit(qs_runs, params):
     """The paper's cases at 15 deg (printed): the ideal joint and the inclination error stay
     well below the limit (a warning there would be a false alarm); the two cases that force
-    the zero-clearance springs are at or past it, as the clearance model says too (README,
+    the zero-clearance springs are at or past it, as the clearance model says too (docs/guides/clearance.md,
     "Peak contact pressure"): the shallow inner groove (+0.3 mm, an 88 kN interference) reaches
     4,203 MPa under the paper's law (4,911 MPa in the clearance model) and the flatness case
     4,634 MPa at a cage window (the windows of a zero-clearance cage offset by up to 0.2 mm)."""

@@ -80,7 +80,7 @@ def test_equations_of_motion_carry_no_position_round_off():
     position differences (d = x_out - x_in: micrometres between 5 cm points) it was 2.0e-6 ..
     8.2e-7 state units at three angles (at this state, every spring loaded), which integrated
     over a revolution made the RMS irregularity noisy by 2.7e-14 and capped every
-    finite-difference check of the gradient (README "Sensitivities"); from
+    finite-difference check of the gradient (docs/guides/sensitivity.md); from
     ``accurate_deflections`` it is 3.7e-10 .. 4.6e-10.  The bound 2e-8 sits 40x above the new
     figure and 30x below the old."""
     from rzeppa_jax import sensitivity as sz

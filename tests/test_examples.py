@@ -11,8 +11,7 @@ from rzeppa_jax import cli, config
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
-@pytest.mark.parametrize("name", ["paper_flatness.toml", "montecarlo_paper_tolerances.toml",
-                                  "allocation.toml"])
+@pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.glob("*.toml")))
 def test_examples_load(name):
     study = config.load(EXAMPLES / name)
     assert study.resolved["joint"]["articulation_deg"] == 15.0
@@ -23,7 +22,7 @@ def test_example_paper_case_simulates(tmp_path, qs_runs):
     file's dynamic path is what the README's quick start runs)."""
     out = _simulate_example(tmp_path, qs_runs)
     s = json.loads((out / "summary.json").read_text())
-    # the flatness case at 15 deg has max |r| 0.075 % (README, "Reproducing"), so ~0.15 %
+    # the flatness case at 15 deg has max |r| 0.075 % (docs/validation.md, "Reproducing"), so ~0.15 %
     # peak to peak; a factor 3 either way catches a wrong case or units, not model detail
     assert 0.5e-3 < s["ripple_peak_to_peak"] < 3e-3
     assert (out / "revolution.png").stat().st_size > 10_000
@@ -99,7 +98,7 @@ def test_example_montecarlo_runs(tmp_path, open_report):
     s = json.loads((out / "montecarlo.json").read_text())
     assert s["n"] == 16 and s["n_failed"] == 0
     assert s["tolerances"]["cage_flatness_mm"] == [0.2] * 6
-    # the paper's tolerances at 15 deg: mean p-p 0.103 % over 1000 samples (README); 16
+    # the paper's tolerances at 15 deg: mean p-p 0.103 % over 1000 samples (docs/guides/montecarlo.md); 16
     # samples give it within ~+-15 %
     assert 0.07 < s["statistics"]["mean"] < 0.14
     # issue 21: report.html, the answer giving the percentiles, their interval and the share

@@ -25,7 +25,7 @@ def test_noise_floor_ideal_joint_15deg(runs):
     non6 = [k for k in range(1, 61) if k % 6]
     assert amps[non6].max() < 1e-9  # MODEL.md noise floor
     assert amps[25:].max() < 1e-9
-    # elastic 6x ripple of the compliant ideal joint (value in README): ~1e-7 at 15 deg, so
+    # elastic 6x ripple of the compliant ideal joint (value in docs/validation.md): ~1e-7 at 15 deg, so
     # the 1e-9 floor above is a real separation of two orders of magnitude
     assert 1e-8 < amps[6] < 1e-6
 

@@ -199,7 +199,7 @@ def test_implicit_gradient_matches_dynamic_gradient(params, qs_gradient, case, s
     vanishes with load, the statics of that ball becomes singular and its equilibrium
     hypersensitive on a 50 nm scale, while in the dynamic solution the ball's inertia carries
     it through and rings the lightly damped contact modes.  Measured there: gradients 80-160 %
-    apart although the irregularity amplitudes agree to 0.5 % (README, "Quasi-static path")."""
+    apart although the irregularity amplitudes agree to 0.5 % (docs/guides/quasistatic.md)."""
     errors = jax.tree.map(lambda x: scale * x, rz.PAPER_CASES[case]())
     res = rz.simulate(params, errors, 15 * rz.DEG, rz.QuasiStaticSettings())
     assert float(jnp.min(res.obs.ball_groove_force)) > 2.0

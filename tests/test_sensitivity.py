@@ -49,7 +49,7 @@ TAYLOR_START = {"flatness": 4e-6, "groove_radius": 4e-6, "groove_inclination": 1
 
 # Central-difference step per state [m or rad], from the measured trade-off
 # (experiments/fd_small_entries.py, Richardson from h and h/2; worst relative deviation of the
-# entries above 1e-4 of the largest at h = 5e-10 / 2e-9 / 1e-8; README "Sensitivities"):
+# entries above 1e-4 of the largest at h = 5e-10 / 2e-9 / 1e-8; docs/guides/sensitivity.md):
 #   flatness     2.4e-4 / 4.8e-4 / 3.3e-3 (truncation)
 #   radius       1.2e-2 (round-off) / 2.7e-3 (round-off) / 5.6e-4 (round-off; the test's own
 #                runs gave 6.5e-4 and 7.3e-4), and 2.6e-4 at 2e-8, 3.3e-4 at 4e-8 (this

@@ -188,7 +188,7 @@ def cmd_reproduce(args) -> int:
     t0 = time.perf_counter()
     try:
         # the contact-model comparison always on the quasi-static path: the clearance model's
-        # time integration needs three settle revolutions and ~3x the steps (README)
+        # time integration needs three settle revolutions and ~3x the steps (docs/validation.md)
         contact_fn = None
         if method != "quasistatic":
             qs_settings = QuasiStaticSettings()
