@@ -162,7 +162,19 @@ class Sensitivity(eqx.Module):
         return out
 
 
+def _check_constant_steps(settings) -> None:
+    """The gradient is the derivative of the function evaluated only at constant steps."""
+    if getattr(settings, "fixed_steps", None) is None:
+        raise ValueError(
+            "SolverSettings.fixed_steps = None: a gradient through step-size control is not "
+            "the derivative of the metric (diffrax does not differentiate the controller's "
+            "decisions; through adaptive Kvaerno4 at rtol 1e-8 it was off by 2.6 % of the "
+            "largest entry, experiments/gradient_solvers.py); allowed: constant steps, e.g. "
+            "sensitivity.GRADIENT_SETTINGS (Tsit5, 8448 steps per revolution)")
+
+
 def _run(params, errors, beta, weights, width, settings):
+    _check_constant_steps(settings)
     params = JointParams() if params is None else params
     errors = Errors.zeros() if errors is None else errors
     check_beta(beta, params)

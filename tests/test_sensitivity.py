@@ -246,6 +246,11 @@ def test_metric_selection_and_bad_input(params):
         sz.Metric("smooth_peak_to_peak", width=0.0)
     with pytest.raises(ValueError, match="articulation"):
         sz.value_and_grad(params, None, 80 * rz.DEG)
+    # adaptive steps (the dynamic default, implicit Kvaerno4) are refused before anything is
+    # compiled: their reverse pass is not the derivative of the metric (measured 2.6 % off the
+    # checked gradient at rtol 1e-8, experiments/gradient_solvers.py)
+    with pytest.raises(ValueError, match="fixed_steps = None.*allowed: constant steps"):
+        sz.value_and_grad(params, None, 15 * rz.DEG, settings=rz.SolverSettings())
 
 
 def test_sensitivity_cli_writes_tables_consistent_with_the_library(tmp_path, params, base,
