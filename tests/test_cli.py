@@ -1,6 +1,7 @@
 """The command line: a real run writes what it promises; bad input exits 2 with one line."""
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -259,3 +260,19 @@ def test_paper_cases_pressure_against_the_static_limit(qs_runs, params):
     # excess, not the round-off of the pressure model
     assert got["flatness"]["peak_contact_pressure_by_contact_MPa"]["cage_window"] > 4200 * 1.05
     assert any("cage window" in w for w in got["flatness"]["pressure_warnings"])
+
+
+def test_a_closed_pipe_ends_the_command_quietly(monkeypatch, capsys):
+    """`rzeppa check study.toml | head`: when the reader goes away, the command stops with
+    exit code 1 and no traceback (it raised BrokenPipeError from json.dump before)."""
+
+    class _Closed:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr(sys, "stdout", _Closed())
+    assert cli.main(["init-config"]) == 1
+    assert "Traceback" not in capsys.readouterr().err

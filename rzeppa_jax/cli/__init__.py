@@ -9,6 +9,7 @@ parser (a table of options) and ``main``.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .. import _x64  # noqa: F401
@@ -166,7 +167,17 @@ def main(argv=None) -> int:
     # and every program storable there: equinox's run-time checks as NaN poisoning, not host
     # callbacks (a second run of any command loads its programs instead of compiling them)
     use_storable_checks()
-    return args.func(args)
+    try:
+        return args.func(args)
+    except BrokenPipeError:
+        # the reader went away (`rzeppa check study.toml | head`): nothing to report; point
+        # stdout at /dev/null so that the interpreter's final flush does not raise again
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError, AttributeError):  # not a file (tests capture stdout)
+            pass
+        return 1
 
 
 if __name__ == "__main__":
