@@ -98,3 +98,16 @@ def test_every_page_is_in_the_navigation():
     listed = set(re.findall(r":\s+([\w/.-]+\.md)\s*$", nav, re.M))
     have = {str(p.relative_to(DOCS)) for p in PAGES if "generated" not in p.parts}
     assert listed == have
+
+
+def test_the_tutorial_runner_fails_when_a_command_fails(tmp_path, monkeypatch):
+    """CI fails with a tutorial: a command that exits non-zero makes the runner report
+    failure (a bad value exits 2 before anything is compiled), and what it printed is kept
+    for the page."""
+    page = tmp_path / "broken.md"
+    page.write_text("```bash\nrzeppa simulate --beta 99 --out results/broken\n```\n")
+    monkeypatch.setattr(RUNNER, "GENERATED", tmp_path / "generated")
+    monkeypatch.chdir(tmp_path)
+    assert RUNNER.run_page(page) is False
+    text = (tmp_path / "generated" / "broken" / "1.txt").read_text()
+    assert text.startswith("$ rzeppa simulate --beta 99") and "articulation_deg = 99" in text
