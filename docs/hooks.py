@@ -1,7 +1,7 @@
 """MkDocs hooks, run when the site is built: pages that would drift if written by hand are
 written from their sources instead.
 
-- ``<!-- configuration-reference -->``: the configuration reference, from ``config.KEYS``
+- ``<!-- configuration-reference -->``: the configuration reference, from ``config_keys.KEYS``
   (the table the loader checks against).
 - ``<!-- experiments-index -->``: every script in ``experiments/``, what it measures (its
   docstring's first paragraph) and the pages that quote it.

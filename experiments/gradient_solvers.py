@@ -46,7 +46,7 @@ def main():
         if settings is None:
             s = sz.value_and_grad(p, e, beta, m)
         else:  # past value_and_grad's refusal, to measure what it refuses
-            s = _unchecked(p, e, beta, m, settings)
+            s = sz._run(p, e, beta, m.weights(), m.width, settings, constant_steps_only=False)
         out[name] = s
         print(f"{name}: {time.perf_counter() - t:.0f} s (compile and run), RMS "
               f"{float(s.value):.10g}, {int(s.num_steps)} steps", flush=True)
@@ -57,14 +57,6 @@ def main():
     v = float(out["kvaerno4 adaptive"].value) / float(out["tsit5 constant"].value) - 1
     print(f"values apart by {abs(v):.2e}; gradients by {np.abs(gk - gr).max() / np.abs(gr).max():.2e}"
           f" of the largest entry, {np.max(np.abs(gk - gr) / np.abs(gr)):.2e} of an entry at most")
-
-
-def _unchecked(p, e, beta, m, settings):
-    check, sz._check_constant_steps = sz._check_constant_steps, lambda s: None
-    try:
-        return sz._run(p, e, beta, m.weights(), m.width, settings)
-    finally:
-        sz._check_constant_steps = check
 
 
 if __name__ == "__main__":

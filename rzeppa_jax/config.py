@@ -20,23 +20,16 @@ from .errors import N_BALLS, PAPER_CASES, Errors
 from .params import _RANGES, DEG, CageSupport, ClearanceContact, JointParams, PaperContact
 from .quasistatic import QuasiStaticSettings
 from .simulate import SOLVERS, Method, SolverSettings
-from .config_keys import (  # noqa: F401  (the tables, re-exported: config.KEYS etc.)
+from .config_keys import (  # the loader's tables (KEYS, SECTIONS also read as config.*)
     JOINT_KEYS,
-    JOINT_DOC,
     ERROR_KEYS,
     CONTACT_MODELS,
     CONTACT_KEYS,
-    CONTACT_DOC,
     SOLVER_KEYS,
     METHODS,
-    SOLVER_DOC,
     TOLERANCE_KEYS,
-    TOLERANCE_DOC,
-    ERROR_DOC,
     ALLOCATION_KEYS,
-    ALLOCATION_ALLOWED,
-    ALLOCATION_TABLES,
-    Key,
+    ALLOCATION_TABLES,  # noqa: F401  (read as config.ALLOCATION_TABLES)
     KEYS,
     SECTIONS,
     DYNAMIC_LIMITS,

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 
-from .allocate import ALLOC_METRICS  # noqa: F401  (re-exported for the loader)
 from .allocate.configured import CONFIG_KEY, CONFIGURED_ALLOWED
 from .allocate.problem import ALLOWED
 from .dynamic import LIMITS as DYNAMIC_LIMITS
@@ -150,6 +149,7 @@ ALLOCATION_ALLOWED = {
     "cost": "reciprocal, exponential", "seed": "an integer", **CONFIGURED_ALLOWED,
 }
 ALLOCATION_TABLES = ("lower", "upper", "cost_coefficients")
+ALLOCATION_UNITS = {"target_pct": "%", "betas_deg": "deg"}  # the others: none
 
 
 def _range(lo, hi, lo_incl, unit):
@@ -183,7 +183,7 @@ def _allowed_words(section: str, key: str) -> str:
     if section == "tolerances":
         if key == "distribution":
             return "uniform, normal"
-        limit, unit = TOLERANCE_KEYS[key][1], key.rsplit("_", 1)[1]
+        limit, unit = TOLERANCE_KEYS[key][1], ERROR_KEYS[key][2]  # the same keys, units
         return f"one number or a list of {N_BALLS}, each in [0, {limit:g}] {unit} (half-widths)"
     if section == "allocation":
         if key in ALLOCATION_TABLES:
@@ -206,11 +206,6 @@ class Key:
     default: object
     allowed: str
     doc: str
-
-
-def _unit_of(key: str) -> str:
-    suffix = key.rsplit("_", 1)[-1]
-    return {"mm": "mm", "deg": "deg", "pct": "%"}.get(suffix, "-")
 
 
 def _build_keys() -> dict:
@@ -237,9 +232,9 @@ def _build_keys() -> dict:
             SOLVER_DOC[key])
     add("tolerances", "distribution", "-", "uniform", TOLERANCE_DOC["distribution"])
     for key, (default, _) in TOLERANCE_KEYS.items():
-        add("tolerances", key, _unit_of(key), default, TOLERANCE_DOC[key])
+        add("tolerances", key, ERROR_KEYS[key][2], default, TOLERANCE_DOC[key])
     for key, (_, default, what) in ALLOCATION_KEYS.items():
-        add("allocation", key, "deg" if key == "betas_deg" else _unit_of(key), default, what)
+        add("allocation", key, ALLOCATION_UNITS.get(key, "-"), default, what)
     for key, what in (("lower", "per tolerance: process limit (default 0.005 mm, 0.01 deg)"),
                       ("upper", "per tolerance: upper bound (default ISO 2768-1 class v)"),
                       ("cost_coefficients", "per tolerance: the cost model's a, b, m "
@@ -253,3 +248,8 @@ KEYS = _build_keys()
 SECTIONS = {k.section: set() for k in KEYS.values()}
 for _k in KEYS.values():
     SECTIONS[_k.section].add(_k.name)
+
+
+def keys_of(section: str) -> list[Key]:
+    """The keys of one section, in the table's order."""
+    return [k for k in KEYS.values() if k.section == section]

@@ -1,9 +1,9 @@
 """``rzeppa init-config``: a commented TOML template of every key with its unit, default and
-what it accepts, written from ``config.KEYS`` (the table the loader checks against)."""
+what it accepts, written from ``config_keys.KEYS`` (the table the loader checks against)."""
 
 from __future__ import annotations
 
-from .config import ALLOCATION_TABLES, KEYS, SECTIONS
+from .config_keys import ALLOCATION_TABLES, SECTIONS, keys_of
 
 
 def toml_value(v) -> str:
@@ -29,9 +29,8 @@ def template() -> str:
     for section in SECTIONS:
         lines += ["", f"[{section}]"]
         tables = []
-        for (s, name), k in KEYS.items():
-            if s != section:
-                continue
+        for k in keys_of(section):
+            name = k.name
             unit = "" if k.unit == "-" else f" [{k.unit}]"
             if name in ALLOCATION_TABLES:
                 tables.append(k)
@@ -55,10 +54,8 @@ def reference() -> str:
     for section in SECTIONS:
         out += [f"## `[{section}]`", "", "| key | unit | default | allowed | meaning |",
                 "|---|---|---|---|---|"]
-        for (s, name), k in KEYS.items():
-            if s != section:
-                continue
-            key = f"`[{section}.{name}]`" if name in ALLOCATION_TABLES else f"`{name}`"
+        for k in keys_of(section):
+            key = f"`[{section}.{k.name}]`" if k.name in ALLOCATION_TABLES else f"`{k.name}`"
             default = "unset" if k.default is None else f"`{toml_value(k.default)}`"
             cells = [key, k.unit, default, k.allowed, k.doc]
             out.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")

@@ -173,8 +173,9 @@ def _check_constant_steps(settings) -> None:
             "sensitivity.GRADIENT_SETTINGS (Tsit5, 8448 steps per revolution)")
 
 
-def _run(params, errors, beta, weights, width, settings):
-    _check_constant_steps(settings)
+def _run(params, errors, beta, weights, width, settings, *, constant_steps_only=True):
+    if constant_steps_only:
+        _check_constant_steps(settings)
     params = JointParams() if params is None else params
     errors = Errors.zeros() if errors is None else errors
     check_beta(beta, params)
