@@ -188,6 +188,7 @@ def real_allocations():
 
 
 @pytest.mark.xdist_group("allocation")
+@pytest.mark.slow  # stage 2: two real allocations (~8 min cold, measured)
 def test_real_allocation_meets_target_on_fresh_sample(real_allocations):
     for target, res in real_allocations.items():
         rep = res.report
@@ -204,6 +205,7 @@ def test_real_allocation_meets_target_on_fresh_sample(real_allocations):
 
 
 @pytest.mark.xdist_group("allocation")
+@pytest.mark.slow  # stage 2: uses the two real allocations
 def test_tighter_target_never_costs_less(real_allocations):
     loose, tight = real_allocations[0.1].report, real_allocations[0.06].report
     assert tight["cost"] > loose["cost"]
@@ -214,6 +216,7 @@ def test_tighter_target_never_costs_less(real_allocations):
 
 
 @pytest.mark.xdist_group("allocation")
+@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~5 min cold)
 def test_infeasible_target_says_tightest_achievable():
     """1e-3 % at P80 is below what 5 um / 0.01 deg allow (~3-5e-3 %): a clear error with the
     tightest achievable value, not a silent non-answer."""
@@ -228,6 +231,7 @@ class _Terminal(io.StringIO):
 
 
 @pytest.mark.xdist_group("allocation")
+@pytest.mark.slow  # stage 2: uses the two real allocations
 def test_killed_allocation_resumes_to_the_uninterrupted_result(real_allocations, tmp_path,
                                                                monkeypatch):
     """Issue 8 #3-4: a run killed midway leaves its whole evaluations on disk and no result;

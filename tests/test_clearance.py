@@ -106,6 +106,7 @@ def test_global_statics(statics, case):
     np.testing.assert_allclose(float(metrics.mean(outer)), c2, rtol=1e-5)
 
 
+@pytest.mark.slow  # stage 2: the running clearance sweep's program (~3.5 min cold)
 def test_oversized_groove_carries_no_preload(running):
     """An outer groove 0.3 mm deeper (its medial radius +0.3 mm) or an inner groove 0.3 mm
     deeper (-0.3 mm) leaves its ball loose.  Not the paper's own case (inner +0.3 mm, which is
@@ -174,6 +175,7 @@ def test_papers_shallow_groove_is_an_interference(statics):
 
 
 @pytest.mark.parametrize("case", ["flatness", "groove_inclination"])
+@pytest.mark.slow  # stage 2: uses the running clearance sweep
 def test_lift_off_is_smooth(running, case):
     """Under the paper's flatness and inclination errors balls lose contact with the inner
     ring (its force below 1 % of the nominal) over parts of the revolution, and they unload
@@ -206,6 +208,7 @@ def test_lift_off_is_smooth(running, case):
     assert sum(len(iv) for iv in rec["groove_contact_lost_deg"]) >= 2
 
 
+@pytest.mark.slow  # stage 2: uses the running clearance sweep
 def test_clearance_from_config_in_summary(tmp_path, running):
     """`[contact] model = "clearance"` from TOML reaches the model (the summary's peak contact
     force is the one of the same quasi-static program's run, to round-off) and the summary

@@ -88,6 +88,7 @@ def test_report_escapes_user_text_and_rewrites_from_the_cli(tmp_path, qs_runs, o
     assert strip((tmp_path / "copy.html").read_text()) == strip((src / "report.html").read_text())
 
 
+@pytest.mark.xdist_group("montecarlo")  # the chunk program of tests/test_montecarlo.py
 def test_example_montecarlo_runs(tmp_path, open_report):
     out = tmp_path / "mc"
     # chunks of 4: the batch program of tests/test_montecarlo.py (compiled once, or loaded
@@ -129,6 +130,7 @@ def test_example_montecarlo_runs(tmp_path, open_report):
 
 
 @pytest.mark.xdist_group("allocation")
+@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~5 min cold)
 def test_example_allocation_runs(tmp_path, open_report):
     out = tmp_path / "al"
     args = ["allocate", "--config", str(EXAMPLES / "allocation.toml"), "--beta", "15",

@@ -20,6 +20,9 @@ from rzeppa_jax import montecarlo as mc
 SEED = 7
 CHUNK = 4  # every test uses this chunk shape: one compilation of the batch for the session
 BETA = 15 * rz.DEG
+# one worker runs every test that compiles the chunk program (with tests/test_examples.py's
+# Monte Carlo run): measured cold, both workers compiled it at once, ~2.3 min each
+pytestmark = pytest.mark.xdist_group("montecarlo")
 
 
 @pytest.fixture(scope="session")
@@ -53,6 +56,7 @@ def test_vmapped_batch_equals_single_simulations(spec, params, mc_reference, qs_
     assert mc_reference.samples["peak_to_peak"].min() > 1e-4  # a real irregularity
 
 
+@pytest.mark.slow  # stage 2: a second process compiles the batch for two devices (~2 min cold)
 def test_same_numbers_on_two_forced_host_devices(tmp_path, mc_reference):
     """The same seed on 2 (forced host) devices gives the numbers of 1 device: each sample's
     errors depend only on (seed, index) (bit for bit), and its solve only on its own errors

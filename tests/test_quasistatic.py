@@ -62,6 +62,7 @@ def static_runs(params):
 
 
 @pytest.mark.parametrize("beta_deg", [5.0, 10.0, 15.0])
+@pytest.mark.xdist_group("statics")  # one worker builds static_runs (cold, both did: ~40 s each)
 def test_ideal_statics_exact(params, static_runs, beta_deg):
     """Without inertial loads the global statics of the ideal joint is exact: mean in-plane
     bearing moment on each ring T tan(beta/2) and input torque T.  Asserted to 1e-9 relative
@@ -76,6 +77,7 @@ def test_ideal_statics_exact(params, static_runs, beta_deg):
     assert _rel(float(metrics.mean(res.obs.input_torque)), float(params.torque)) < 1e-9
 
 
+@pytest.mark.xdist_group("statics")  # one worker builds static_runs (cold, both did: ~40 s each)
 def test_inertial_loads_are_what_separates_statics(qs_runs, static_runs):
     """With the inertial loads of steady rotation (what the dynamic path sees) the mean
     in-plane moment moves from T tan(beta/2) by the balls' centrifugal moment, measured
@@ -140,6 +142,7 @@ def _fd_check(evaluate, case, metric):
 
 @pytest.mark.parametrize("case", ERROR_CASES)
 @pytest.mark.xdist_group("allocation")  # the allocation's program: one worker, one compile
+@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~5 min cold)
 def test_implicit_gradient_matches_finite_differences(qs_evaluator, case):
     """d(RMS irregularity)/d(each of the 30 errors) by implicit differentiation against
     finite differences, each entry against its own size (issue 20: not the largest entry's,
@@ -172,6 +175,7 @@ def _assert_entries(y, g, fd, floor, label):
 
 @pytest.mark.parametrize("metric", ["order_2", "peak_to_peak"])
 @pytest.mark.xdist_group("allocation")
+@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~5 min cold)
 def test_implicit_gradient_of_other_metrics_matches_finite_differences(qs_evaluator, metric):
     """Issue 20: not only the RMS: the order-2 amplitude and the (sampled) peak-to-peak the
     allocation constrains, under the paper's flatness error, by the same test and bound (the

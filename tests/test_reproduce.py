@@ -128,6 +128,7 @@ def _png_size(path):
 
 
 @pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
+@pytest.mark.slow  # stage 2: `reproduce --quick` with both contact models (~4 min cold)
 def test_reproduce_report_opens_with_every_figure(quick_study, open_report):
     """Issue 21 for the paper's study: every figure the study wrote, embedded as SVG and
     decoded by the browser; the answer quotes each case's peak irregularity at 15 deg."""
@@ -141,6 +142,7 @@ def test_reproduce_report_opens_with_every_figure(quick_study, open_report):
 
 
 @pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
+@pytest.mark.slow  # stage 2: uses the `reproduce --quick` run
 def test_reproduce_quick_writes_every_file(quick_study):
     data = json.loads((quick_study / "results.json").read_text())
     files = report.expected_files(data)
@@ -163,6 +165,7 @@ def test_reproduce_quick_writes_every_file(quick_study):
 
 
 @pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
+@pytest.mark.slow  # stage 2: uses the `reproduce --quick` run
 def test_paper_flatness_pattern_decomposed_obeys_the_gcd_rule(quick_study):
     """Each circumferential part of the paper's pattern alone, at its full size (0.04-0.11 mm),
     excites only multiples of gcd(n, 6) (others below 1e-9, measured < 1e-15), n = 1 with
@@ -182,6 +185,7 @@ def test_paper_flatness_pattern_decomposed_obeys_the_gcd_rule(quick_study):
 
 
 @pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
+@pytest.mark.slow  # stage 2: uses the `reproduce --quick` run
 def test_reproduce_compares_the_contact_models(quick_study):
     """Issue 9: the paper's cases at 5/10/15 deg with both contact models side by side (the
     irregularity, bearing loads, peak contact force per ball, where balls lose contact), in

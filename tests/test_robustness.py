@@ -52,6 +52,7 @@ def test_vector_field_jacobian_finite_where_springs_cross_zero(case):
 
 
 @pytest.mark.xdist_group("sensitivity")  # shares the one reverse-mode program
+@pytest.mark.slow  # stage 2: the dynamic reverse-mode program (~7 min cold, measured)
 def test_gradient_through_simulation_is_finite(params, qs_runs, dyn_metric):
     """d(irregularity metric)/d(errors) through diffeqsolve: finite at the ideal joint (where
     deflection rates of the unloaded start cross zero) and for the paper's inclination error,

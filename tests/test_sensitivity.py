@@ -109,6 +109,7 @@ def perturbed(params):
 
 
 @pytest.mark.parametrize("case", CASES)
+@pytest.mark.slow  # stage 2: compiles the reverse-mode program (~2.5 min cold, measured)
 def test_taylor_remainder_is_quadratic(base, perturbed, case):
     """|f(x + s d) - f(x) - s d . grad f| divides by 4 (within 20 %) at each of three halvings
     of s, along a random direction d (one mm or deg per entry, normal), at the paper's three
@@ -124,6 +125,7 @@ def test_taylor_remainder_is_quadratic(base, perturbed, case):
 
 
 @pytest.mark.parametrize("case", CASES)
+@pytest.mark.slow  # stage 2: the reverse-mode program's tests go together
 def test_every_gradient_entry_matches_central_differences(base, perturbed, case):
     """All 30 entries against central differences of the same metric: within 1e-3 relative,
     or 1e-9 absolute (per m or rad, the gradient's own units) where an entry is ~0.  Richardson
@@ -146,6 +148,7 @@ def test_every_gradient_entry_matches_central_differences(base, perturbed, case)
 @pytest.mark.parametrize("metric", [sz.Metric("order", order=2),
                                     sz.Metric("smooth_peak_to_peak")],
                          ids=["order_2", "smooth_peak_to_peak"])
+@pytest.mark.slow  # stage 2: the reverse-mode program's tests go together
 def test_other_metrics_gradients_match_central_differences(params, perturbed, metric):
     """Issue 20: the order amplitude |c_2| and the smooth peak-to-peak (soft max - soft min,
     width 1e-6), not only the RMS, against central differences of the same rows of the same
@@ -168,6 +171,7 @@ def test_other_metrics_gradients_match_central_differences(params, perturbed, me
     assert not bad.any(), [(sz.entry_names()[i], fd[i], g[i]) for i in np.flatnonzero(bad)]
 
 
+@pytest.mark.slow  # stage 2: a second reverse-mode program (~1.5 min cold)
 def test_design_gradient_matches_central_differences(params, base):
     """d RMS / d (groove inclination gamma, pressure angle alpha, articulation beta) at the
     paper's flatness state against central differences, 1e-3 relative.  h = 1e-6 rad:
@@ -197,6 +201,7 @@ def test_design_gradient_matches_central_differences(params, base):
     assert abs(fd - float(g.beta)) < 1e-3 * abs(fd), ("beta", fd, g.beta)
 
 
+@pytest.mark.slow  # stage 2: its own reverse-mode program (~1.2 min cold)
 def test_first_order_excitation_is_the_same_for_every_groove(params):
     """At the ideal joint, |d c_k / d e_j| (orders 1 and 2) is the same for each of the six
     grooves / windows j, for every error type: the joint is six-fold symmetric, and so is the
@@ -224,6 +229,7 @@ def test_first_order_excitation_is_the_same_for_every_groove(params):
     ("inclination 2 deg", rz.Errors(inner_groove_inclination=np.array([2.0, 0, 0, 0, 0, 0])
                                     * rz.DEG)),
 ])
+@pytest.mark.slow  # stage 2: the reverse-mode program's tests go together
 def test_gradient_is_finite_at_ideal_and_large_errors(params, name, errors):
     """Value and gradient finite and NaN-free, with the design derivatives, at errors 3-5x
     the paper's (1 mm of radius is a ~300 kN interference preload of the zero-clearance
@@ -253,6 +259,7 @@ def test_metric_selection_and_bad_input(params):
         sz.value_and_grad(params, None, 15 * rz.DEG, settings=rz.SolverSettings())
 
 
+@pytest.mark.slow  # stage 2: the CLI's reverse-mode program (~1.4 min cold)
 def test_sensitivity_cli_writes_tables_consistent_with_the_library(tmp_path, params, base,
                                                                   open_report):
     """`rzeppa sensitivity`: every promised file, the perturbed-state gradient equal to the
