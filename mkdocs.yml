@@ -26,6 +26,7 @@ nav:
       - The quasi-static path: guides/quasistatic.md
       - Sensitivities: guides/sensitivity.md
       - Monte Carlo: guides/montecarlo.md
+      - Several processes and machines: guides/processes.md
       - Allocation: guides/allocation.md
       - Contact with clearance: guides/clearance.md
       - Compile time and the cache: guides/compile-cache.md

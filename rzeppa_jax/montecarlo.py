@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import _io, metrics
+from . import _io, distributed, metrics
 from . import progress as _progress
 from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from .kinematics import make_model
@@ -322,13 +322,18 @@ def _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks, chu
     parts, new = [], 0
     # a bar with the time left, in a terminal only (quiet in logs); the first new chunk's
     # time is mostly compilation, which tqdm's smoothed rate soon forgets
-    stored = set() if chunk_dir is None else {
-        c for c in range(n_chunks) if (chunk_dir / f"chunk_{c:05d}.npz").exists()}
-    bar = _progress.bar(n_chunks, "  Monte Carlo", "chunk", progress, initial=len(stored),
-                        smoothing=0.1)
+    # which chunks are stored: process 0's listing on every process (several processes
+    # must agree on which chunks they evaluate together; one writes them)
+    writer = distributed.is_writer()
+    have = np.zeros(n_chunks, bool)
+    if chunk_dir is not None and writer:
+        have = np.array([(chunk_dir / f"chunk_{c:05d}.npz").exists() for c in range(n_chunks)])
+    stored = set(np.flatnonzero(distributed.broadcast(have)).tolist())
+    bar = _progress.bar(n_chunks, "  Monte Carlo", "chunk", progress and writer,
+                        initial=len(stored), smoothing=0.1)
     for c in range(n_chunks):
         path = None if chunk_dir is None else chunk_dir / f"chunk_{c:05d}.npz"
-        if c in stored:
+        if c in stored:  # every process reads it (a shared folder on several hosts)
             with np.load(path) as z:
                 parts.append({k: z[k] for k in z.files})
             continue
@@ -341,7 +346,7 @@ def _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks, chu
         out["index"] = idx
         out = _retry_failed(out, key, settings, fallbacks,
                             lambda st: make_evaluator(spec, params, beta, st, devices))
-        if path is not None:
+        if path is not None and writer:
             _write_npz(path, **out)
         parts.append(out)
         new += 1
@@ -423,7 +428,8 @@ def monte_carlo(
     chunk_dir = None
     if out_dir is not None:
         chunk_dir = Path(out_dir) / "chunks"
-        _io.claim(chunk_dir, manifest, resume, "chunks of an earlier run", "run")
+        if distributed.is_writer():
+            _io.claim(chunk_dir, manifest, resume, "chunks of an earlier run", "run")
 
     parts = _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks,
                         chunk_dir, max_chunks, progress)
@@ -445,6 +451,7 @@ def monte_carlo(
         "n_failed": int(np.sum(~ok)),
         "n_retried": int(np.sum(retried)),
         "devices": nd,
+        "processes": jax.process_count(),
         "chunk_size": chunk,
         "statistics": statistics(y, target, seed=seed) if np.any(ok) else None,
         "contributions": contributions(xi[ok], cat["rms"][ok] ** 2, spec)

@@ -284,3 +284,51 @@ def test_cli_allocate_rejects_bad_input(tmp_path):
     assert main(["allocate", "--target", "-1", "--out", str(tmp_path / "c")]) == 2
     assert main(["allocate", "--samples", "8", "--confidence", "0.95", "--percentile", "99",
                  "--out", str(tmp_path / "d")]) == 2
+
+
+@pytest.mark.xdist_group("allocation")
+@pytest.mark.slow  # stage 2: the allocation's program for two processes (~5 min cold)
+def test_two_processes_allocate_what_one_process_allocates(tmp_path):
+    """Issue 22: `rzeppa allocate` as two cooperating processes (jax.distributed, Gloo over
+    localhost; each evaluates half of every chunk) ends where one process ends: the same
+    iterations, tolerances, cost and fresh check.  Bound 1e-9 relative: each sample's value
+    and gradient agree to ~1e-13 (each process's batch holds half the samples, so vectorised
+    loops may round differently in the last bits; the Monte Carlo test measures it), and six
+    Adam steps, smooth in their inputs away from a change of the percentile's order
+    statistic, carry that over with a gain of the problem's conditioning (cost curvatures
+    within ~1e3 of each other), not more; process 0 alone writes the files."""
+    import json
+    import os
+    import socket
+    import subprocess
+
+    args = ["allocate", "--target", "0.1", "--percentile", "80", "--beta", "15", "--samples",
+            "16", "--confidence", "0.9", "--verify-samples", "64", "--max-iter", "6",
+            "--quiet", "--no-report"]
+    assert main(args + ["--out", str(tmp_path / "one")]) == 0  # one process, in-process
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, RZEPPA_CACHE_DIR=jax.config.jax_compilation_cache_dir or "off")
+    procs = [subprocess.Popen(
+        [sys.executable, "-m", "rzeppa_jax", *args, "--out", str(tmp_path / "two"),
+         "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
+        env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for i in (0, 1)]
+    for p in procs:
+        _, err = p.communicate(timeout=1800)
+        assert p.returncode == 0, err[-3000:]
+    one = json.loads((tmp_path / "one" / "allocation.json").read_text())
+    two = json.loads((tmp_path / "two" / "allocation.json").read_text())
+    for key in ("iterations", "returned_iteration", "model_evaluations", "stopping"):
+        assert two[key] == one[key], key
+    np.testing.assert_allclose([r["tolerance"] for r in two["tolerances"]],
+                               [r["tolerance"] for r in one["tolerances"]], rtol=1e-9)
+    np.testing.assert_allclose(two["cost"], one["cost"], rtol=1e-9)
+    np.testing.assert_allclose(two["constraint_pct"]["15"], one["constraint_pct"]["15"],
+                               rtol=1e-9)
+    v1, v2 = one["verification"][0], two["verification"][0]
+    assert (v2["n"], v2["n_failed"], v2["holds"]) == (v1["n"], v1["n_failed"], v1["holds"])
+    np.testing.assert_allclose(v2["percentile_pct"], v1["percentile_pct"], rtol=1e-9)
+    # one set of files: process 1 wrote none of its own (the checkpoint is process 0's)
+    assert sorted(p.name for p in (tmp_path / "two").iterdir()) == sorted(
+        p.name for p in (tmp_path / "one").iterdir())

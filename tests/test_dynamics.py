@@ -33,6 +33,7 @@ def test_hand_structured_eom_matches_autodiff_lagrangian(case):
     np.testing.assert_allclose(a, ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
 
 
+@pytest.mark.slow  # stage 2: a dynamic program of its own at beta = 0 (~1 min cold)
 def test_static_loads_at_zero_articulation_match_analytic_sharing():
     """beta = 0: every ball carries F_bb = T/(6 R cos gamma) and the cage 2 F_bb sin gamma
     (global statics of one ball; derived in params.py), to the equilibrium's accuracy, up to

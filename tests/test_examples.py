@@ -89,6 +89,7 @@ def test_report_escapes_user_text_and_rewrites_from_the_cli(tmp_path, qs_runs, o
 
 
 @pytest.mark.xdist_group("montecarlo")  # the chunk program of tests/test_montecarlo.py
+@pytest.mark.slow  # stage 2: the CLI's chunk program and a browser (~2.5 min cold)
 def test_example_montecarlo_runs(tmp_path, open_report):
     out = tmp_path / "mc"
     # chunks of 4: the batch program of tests/test_montecarlo.py (compiled once, or loaded

@@ -399,3 +399,103 @@ def test_linear_check_matches_finite_differences(tmp_path):
              - np.asarray(trace(rz.Errors(inner_groove_radius=-step)))) / (2 * h)
         total += t**2 / 3 * np.mean(g**2)
     assert abs(lin["mean_square"] / total - 1) < 1e-4, (lin["mean_square"], total)
+
+
+# ----------------------------------------------------------------------------- processes
+# Issue 22: `rzeppa montecarlo` as two cooperating processes (jax.distributed, Gloo over
+# localhost), against one process.  64 samples in chunks of 4 (2 per process): 16 chunks, so
+# that a kill lands midway.
+N_PROC = 64
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def _processes(out, *extra, port=None):
+    """Start both processes of one run (the same command, --process-id 0 and 1)."""
+    port = _free_port() if port is None else port
+    env = dict(os.environ, RZEPPA_CACHE_DIR=jax.config.jax_compilation_cache_dir or "off")
+    base = [sys.executable, "-m", "rzeppa_jax", "montecarlo", "--n", str(N_PROC),
+            "--chunk-size", str(CHUNK), "--seed", str(SEED), "--beta", "15", "--quiet",
+            "--no-report", "--out", str(out), "--coordinator", f"localhost:{port}",
+            "--num-processes", "2", *extra]
+    return [subprocess.Popen(base + ["--process-id", str(i)], env=env, text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE) for i in (0, 1)]
+
+
+def _finish(procs, timeout=900):
+    outs = [p.communicate(timeout=timeout) for p in procs]
+    return [(p.returncode, err) for p, (_, err) in zip(procs, outs)]
+
+
+@pytest.fixture(scope="module")
+def two_process_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("two") / "run"
+    results = _finish(_processes(out))
+    for rc, err in results:
+        assert rc == 0, err[-3000:]
+    return out
+
+
+@pytest.mark.slow  # stage 2: two processes compile the two-process program (~2 min cold)
+def test_two_processes_give_one_processs_numbers(two_process_run, spec, params, mc_reference):
+    """Two processes (one CPU device each, one global mesh) give each sample's metrics of one
+    process: the errors depend only on (seed, index), bit for bit, and each solve only on its
+    own errors, to 1e-12 of its peak-to-peak (each process's batch holds 2 samples, not 4, so
+    vectorised loops may round differently in the last bits; the forced-two-device test
+    measured 1.6e-13); the statistics are the same numbers to the same bound."""
+    z = np.load(two_process_run / "samples.npz")
+    summary = json.loads((two_process_run / "montecarlo.json").read_text())
+    assert summary["n"] == N_PROC and summary["n_failed"] == 0 and summary["devices"] == 2
+    one = mc.monte_carlo(spec, N_PROC, SEED, BETA, params, chunk_size=CHUNK)  # 1 process
+    np.testing.assert_array_equal(one.xi[:8], mc_reference.xi)  # the same 8 first samples
+    np.testing.assert_array_equal(z["xi"], one.xi)
+    scale = one.samples["peak_to_peak"] * 100.0
+    for name in mc.METRICS:
+        diff = np.abs(z[f"{name}_pct"] - one.samples[name] * 100.0)
+        assert np.all(diff <= 1e-12 * scale), (name, np.max(diff / scale))
+    stats = mc.statistics(np.where(one.ok, one.samples["peak_to_peak"] * 100, np.inf), None,
+                          seed=SEED)
+    for k, v in stats["percentiles"].items():
+        got = summary["statistics"]["percentiles"][k]
+        np.testing.assert_allclose(got["value"], v["value"], rtol=1e-12, err_msg=k)
+        np.testing.assert_allclose(got["ci"], v["ci"], rtol=1e-12, err_msg=k)
+
+
+@pytest.mark.slow  # stage 2: two processes compile the two-process program (~2 min cold)
+def test_a_killed_process_stops_the_other_with_a_message_and_resume_completes(
+        two_process_run, tmp_path):
+    """Process 1 SIGKILLed midway: process 0 does not hang, it exits 1 within a bounded time
+    with one message that says what happened and what to do (no traceback, no C++ abort);
+    both started again with --resume complete the run to the uninterrupted numbers, bit for
+    bit (the chunks process 0 wrote are whole and reused)."""
+    out = tmp_path / "run"
+    chunks = out / "chunks"
+    p0, p1 = _processes(out)
+    kill_when(p1, lambda: len(list(chunks.glob("chunk_*.npz"))) >= 2, timeout=900, poll=0.05)
+    killed_at = __import__("time").monotonic()
+    # bound: the next collective of process 0 fails at once (the peer's socket closes); at
+    # worst the coordination service's heartbeat time-out (distributed.HEARTBEAT_S = 30 s)
+    # plus the chunk in flight (~1 s) -- 60 s leaves it twice that
+    _, err = p0.communicate(timeout=60)
+    waited = __import__("time").monotonic() - killed_at
+    assert p0.returncode == 1, err[-3000:]
+    assert waited < 60.0
+    lines = [ln for ln in err.splitlines() if ln.startswith("rzeppa:")]
+    assert len(lines) == 1, err[-3000:]
+    assert "another process stopped" in lines[0] and "--resume" in lines[0], lines[0]
+    assert "Traceback" not in err and "Check failure" not in err, err[-3000:]
+    done = sorted(chunks.glob("chunk_*.npz"))
+    assert 2 <= len(done) < N_PROC // CHUNK, len(done)  # killed midway, not after the end
+    assert not (out / "montecarlo.json").exists()
+    for rc, e in _finish(_processes(out, "--resume")):
+        assert rc == 0, e[-3000:]
+    a, b = np.load(two_process_run / "samples.npz"), np.load(out / "samples.npz")
+    assert sorted(a.files) == sorted(b.files)
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

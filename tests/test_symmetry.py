@@ -51,6 +51,7 @@ def bisector_params():
     return rz.JointParams(cage_support=rz.CageSupport.BISECTOR)
 
 
+@pytest.mark.slow  # stage 2: two dynamic programs of their own (~1.2 min cold)
 def test_free_cage_absorbs_a_tilt_pattern_a_bisector_cage_does_not(params, bisector_params):
     """Flatness of pure circumferential order 1 (the window faces lie on a tilted plane): a
     free cage tilts and absorbs most of it, a cage held on the bisector plane cannot, so its

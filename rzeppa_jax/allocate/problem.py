@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .. import _io, metrics
+from .. import _io, distributed, metrics
 from ..errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from ..kinematics import make_model
-from ..montecarlo import FIELD_KEY, SPEC_KEYS, ToleranceSpec, model_hash
+from ..montecarlo import FIELD_KEY, SPEC_KEYS, ToleranceSpec, _to_host, model_hash
 from ..units import DEG
 from .costs import ISO_2768, MODEL_UPPER, PROCESS_LIMIT, default_costs
 from .percentiles import quantile_weights, samples_needed
@@ -125,8 +125,14 @@ class EvaluationStore:
         self.dir = None if directory is None else Path(directory)
         if self.dir is None:  # in memory only: a point evaluated twice is evaluated once
             return
-        _io.claim(self.dir, manifest, resume, "the checkpoint of an earlier allocation",
-                  "allocation")
+        # several processes: process 0 claims and writes the folder; every process reads
+        # what a resumed run finds there (they replay the same iterations together)
+        self.writer = distributed.is_writer()
+        if self.writer:
+            _io.claim(self.dir, manifest, resume, "the checkpoint of an earlier allocation",
+                      "allocation")
+        elif not resume:
+            return
         for path in sorted(self.dir.glob("eval_*.npz")):
             with np.load(path) as z:
                 self.entries[str(z["key"])] = (z["y"], z["g"], z["ok"], True)
@@ -150,7 +156,7 @@ class EvaluationStore:
         return hit[:3]
 
     def put(self, key, y, g, ok):
-        if self.dir is not None:
+        if self.dir is not None and self.writer:
             _io.savez(self.dir / f"eval_{len(self.entries):05d}.npz", key=key, y=y, g=g,
                       ok=ok)
         self.entries[key] = (y, g, ok, False)
@@ -169,14 +175,17 @@ class SampleEvaluator:
         self.store = EvaluationStore() if store is None else store
         self.model = model_hash(params, settings)
         as_array = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
-        # traced, not baked in: one compiled program for every angle and joint
-        self.params, self.settings = jax.tree.map(as_array, (params, settings))
         self.metric = metric
         devices = jax.devices() if devices is None else list(devices)
         self.n_devices = len(devices)
         self.chunk = int(math.ceil(chunk_size / self.n_devices) * self.n_devices)
-        self.sharding = NamedSharding(Mesh(np.asarray(devices), ("batch",)),
-                                      PartitionSpec("batch"))
+        mesh = Mesh(np.asarray(devices), ("batch",))
+        self.sharding = NamedSharding(mesh, PartitionSpec("batch"))
+        # traced, not baked in: one compiled program for every angle and joint; replicated
+        # over the mesh (on several processes every input must be a global array)
+        self.replicated = NamedSharding(mesh, PartitionSpec())
+        self.params, self.settings = jax.device_put(
+            jax.tree.map(as_array, (params, settings)), self.replicated)
         self.calls = 0
 
     def __call__(self, t_flat, xi: np.ndarray, beta):
@@ -203,15 +212,17 @@ class SampleEvaluator:
         chunk = min(self.chunk, int(math.ceil(n / self.n_devices) * self.n_devices))
         n_pad = int(math.ceil(n / chunk) * chunk)
         e_p = np.concatenate([flat_errors, np.repeat(flat_errors[:1], n_pad - n, axis=0)])
-        b = jnp.asarray(beta, jnp.float64)
-        w = jnp.asarray(metric_weights(self.metric))
+        b, w = jax.device_put((jnp.asarray(beta, jnp.float64),
+                               jnp.asarray(metric_weights(self.metric))), self.replicated)
         ys, gs, oks = [], [], []
         for i in range(0, n_pad, chunk):  # the padding (copies of the first) is dropped
-            e = jax.device_put(jnp.asarray(e_p[i:i + chunk]), self.sharding)
+            part = e_p[i:i + chunk]
+            # each process builds only its own shard (the same numbers everywhere)
+            e = jax.make_array_from_callback(part.shape, self.sharding, lambda s: part[s])
             y, g, ok = _batch_value_and_grad(self.params, b, self.settings, e, w)
-            ys.append(np.asarray(y))
-            gs.append(np.asarray(g))
-            oks.append(np.asarray(ok))
+            ys.append(_to_host(y))
+            gs.append(_to_host(g))
+            oks.append(_to_host(ok))
         return (np.concatenate(ys)[:n], np.concatenate(gs)[:n],
                 np.concatenate(oks)[:n].astype(bool))
 

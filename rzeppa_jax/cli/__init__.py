@@ -131,6 +131,16 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--resume", action="store_true",
                    help="continue a killed run in --out from its stored model evaluations")
     a.set_defaults(func=cmd_allocate)
+    for population_parser in (m, a):
+        cl = population_parser.add_argument_group(
+            "several processes (jax.distributed; docs/guides/montecarlo.md)")
+        cl.add_argument("--coordinator", metavar="HOST:PORT",
+                        help="process 0's address, the same for every process "
+                        "(or $RZEPPA_COORDINATOR; under Slurm's srun: found by JAX)")
+        cl.add_argument("--num-processes", type=int, metavar="N",
+                        help="how many processes run this command (or $RZEPPA_NUM_PROCESSES)")
+        cl.add_argument("--process-id", type=int, metavar="I",
+                        help="this process, 0 to N-1; 0 writes the files (or $RZEPPA_PROCESS_ID)")
     for study_parser in (s, r, m, g, a):
         study_parser.add_argument(
             "--no-report", action="store_true",

@@ -92,3 +92,33 @@ def write_report(out: Path, args) -> str:
         print(f"rzeppa: warning: report.html not written: {e}", file=sys.stderr)
         return ""
     return ", report.html"
+
+
+def join_processes(args):
+    """The ``distributed.Cluster`` of this command (flags, environment, Slurm, or one
+    process), joined before anything starts JAX's backend; (cluster, None), or (None, exit
+    code) after printing why not (2: bad flags, 1: the processes did not all join)."""
+    from .. import distributed
+
+    try:
+        cluster = distributed.resolve(args.coordinator, args.num_processes, args.process_id)
+    except distributed.DistributedError as e:
+        return None, _fail(str(e))
+    try:
+        distributed.initialize(cluster)
+    except distributed.DistributedError as e:
+        return None, _fail(str(e), 1)
+    return cluster, None
+
+
+def abandon_if_peer_lost(error, cluster, where: Path, noun: str) -> None:
+    """End this process with exit 1 and one message if ``error`` is a collective that failed
+    because another process went away (what is kept in ``where``, and ``--resume``)."""
+    from .. import distributed
+
+    if distributed.peer_lost(error):
+        first = str(error).strip().splitlines()[0][:200]
+        distributed.abandon(
+            f"{cluster.describe()}: another process stopped, so this one cannot go on "
+            f"({first}). The {noun} finished so far are in {where}: start every process "
+            "again with the same command and --resume to complete the run.")

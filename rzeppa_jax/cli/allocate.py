@@ -13,6 +13,8 @@ from ._common import (
     _out_dir,
     _write_json,
     _write_text,
+    abandon_if_peer_lost,
+    join_processes,
     write_report,
 )
 
@@ -77,7 +79,15 @@ def allocation_markdown(rep: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _problem(args, study):
+def _infeasible(e, study, args, out, t0) -> int:
+    _write_json(out / "allocation.json", {"infeasible": True, "message": str(e),
+                                          "tightest_achievable_pct": e.tightest})
+    _write_json(out / "run.json", _manifest(study, args, time.perf_counter() - t0))
+    write_report(out, args)  # the report says so too
+    return _fail(str(e), 1)
+
+
+def _problem(args, study, writer: bool = True):
     """(AllocationProblem, OptimiserSettings, output folder) from the study's [allocation]
     and the flags; UsageError / ValueError for bad input."""
     from ..allocate.configured import from_config
@@ -100,6 +110,8 @@ def _problem(args, study):
     if args.fields is not None:
         conf["fields"] = [x.strip() for x in args.fields.split(",") if x.strip()]
     problem, opt = from_config(conf, study.tolerances.distribution[0])
+    if not writer:  # process 0 checks, claims and writes the folder
+        return problem, opt, Path(args.out)
     if args.resume:
         out = Path(args.out)
         if not (out / "checkpoint" / "manifest.json").exists():
@@ -118,29 +130,36 @@ def cmd_allocate(args) -> int:
     """The cheapest tolerances meeting a target irregularity (optax on a Monte Carlo
     percentile with common random numbers), verified on a fresh sample."""
     from .. import allocate as al
-    from .. import config
+    from .. import config, distributed
     from ..plots import before_after_figure, convergence_figure
 
+    cluster, code = join_processes(args)  # before anything starts JAX's backend
+    if cluster is None:
+        return code
+    writer = distributed.is_writer()
     try:
         study = config.load(args.config, {"solver": {"method": "quasistatic"}})
-        problem, opt, out = _problem(args, study)
+        problem, opt, out = _problem(args, study, writer)
     except (config.ConfigError, UsageError, ValueError) as e:
         return _fail(str(e))
     t0 = time.perf_counter()
     try:
-        res = al.allocate(problem, study.params, study.settings, opt, progress=not args.quiet,
-                          baseline_histogram=True, checkpoint_dir=out / "checkpoint",
-                          resume=args.resume)
-    except (FileExistsError, ValueError) as e:  # a checkpoint of another problem
-        return _fail(str(e))
-    except al.InfeasibleTarget as e:
-        _write_json(out / "allocation.json", {"infeasible": True, "message": str(e),
-                                              "tightest_achievable_pct": e.tightest})
-        _write_json(out / "run.json", _manifest(study, args, time.perf_counter() - t0))
-        write_report(out, args)  # the report says so too
-        return _fail(str(e), 1)
-    except al.AllocationError as e:
-        return _fail(str(e), 1)
+        res = al.allocate(problem, study.params, study.settings, opt,
+                          progress=not args.quiet and writer, baseline_histogram=True,
+                          checkpoint_dir=out / "checkpoint", resume=args.resume)
+    except Exception as e:  # noqa: BLE001 - a lost peer surfaces as whatever XLA raises
+        abandon_if_peer_lost(e, cluster, out / "checkpoint", "model evaluations")
+        if not writer:  # process 0 reports (and writes) what went wrong
+            return 1
+        if isinstance(e, al.InfeasibleTarget):
+            return _infeasible(e, study, args, out, t0)
+        if isinstance(e, al.AllocationError):
+            return _fail(str(e), 1)
+        if isinstance(e, (FileExistsError, ValueError)):  # a checkpoint of another problem
+            return _fail(str(e))
+        raise
+    if not writer:  # process 0 writes every file and prints the result
+        return 0
     rep = res.report
     rep["history"] = res.history
     _write_json(out / "allocation.json", rep)

@@ -17,11 +17,13 @@ from ._common import (
     _manifest,
     _out_dir,
     _write_json,
+    abandon_if_peer_lost,
+    join_processes,
     write_report,
 )
 
 
-def _inputs(args):
+def _inputs(args, writer: bool = True):
     """(study, output folder) from the configuration and the flags (UsageError if bad)."""
     from .. import config
 
@@ -36,6 +38,8 @@ def _inputs(args):
     if args.target is not None and not args.target > 0:
         raise UsageError(f"--target = {args.target:g} %; allowed: > 0")
     out = Path(args.out)
+    if not writer:  # process 0 checks, claims and writes the folder
+        return study, out
     if args.resume:
         out.mkdir(parents=True, exist_ok=True)
     else:
@@ -78,26 +82,36 @@ def cmd_montecarlo(args) -> int:
     fraction above a target, contribution of each tolerance."""
     import jax
 
-    from .. import config
+    from .. import config, distributed
     from .. import montecarlo as mc
 
+    cluster, code = join_processes(args)  # before anything starts JAX's backend
+    if cluster is None:
+        return code
+    writer = distributed.is_writer()
     try:
-        study, out = _inputs(args)
+        study, out = _inputs(args, writer)
     except (config.ConfigError, UsageError) as e:
         return _fail(str(e))
     spec = study.tolerances
     target = None if args.target is None else args.target / 100.0
     t0 = time.perf_counter()
-    if not args.quiet:
+    if not args.quiet and writer:
+        where = "" if not cluster.multi else f" on {jax.process_count()} processes"
         print(f"rzeppa: Monte Carlo, {args.n} samples at beta = {study.beta / DEG:g} deg "
-              f"({study.resolved['solver']['method']}, {len(jax.devices())} device(s); the "
-              "first chunk compiles, ~1 min) ...", file=sys.stderr)
+              f"({study.resolved['solver']['method']}, {len(jax.devices())} device(s){where}; "
+              "the first chunk compiles, ~1 min) ...", file=sys.stderr)
     try:
         res = mc.monte_carlo(spec, args.n, args.seed, study.beta, study.params, study.settings,
                              chunk_size=args.chunk_size, target=target, metric=args.metric,
                              out_dir=out, resume=args.resume, progress=not args.quiet)
-    except (ValueError, FileExistsError) as e:
-        return _fail(str(e))
+    except Exception as e:  # noqa: BLE001 - a lost peer surfaces as whatever XLA raises
+        abandon_if_peer_lost(e, cluster, out / "chunks", "chunks")
+        if isinstance(e, (ValueError, FileExistsError)):
+            return _fail(str(e))
+        raise
+    if not writer:  # process 0 writes every file and prints the result
+        return 0
     ok = res.ok
     pct = {k: v * 100.0 for k, v in res.samples.items()}
     if not ok.any():
