@@ -10,8 +10,9 @@ Where the processes learn who they are, first found wins:
 
 1. flags: ``--coordinator HOST:PORT --num-processes N --process-id I``;
 2. the environment: ``RZEPPA_COORDINATOR``, ``RZEPPA_NUM_PROCESSES``, ``RZEPPA_PROCESS_ID``;
-3. a Slurm allocation of more than one task (``SLURM_NTASKS`` > 1, ``srun``): JAX's own
-   cluster detection reads Slurm's variables (coordinator on the first node);
+3. a Slurm job step of more than one task (``srun``, which sets ``SLURM_STEP_NUM_TASKS`` > 1;
+   a plain command in a batch script is one process): JAX's own cluster detection reads
+   Slurm's variables (coordinator on the first node);
 4. otherwise one process: nothing is initialised.
 
 Failures are bounded in time and named: a coordinator that cannot be reached within
@@ -83,7 +84,8 @@ def resolve(coordinator=None, num_processes=None, process_id=None, environ=None)
     elif any(environ.get(v) for v in ENV.values()):
         given, source = {k: environ.get(v) for k, v in ENV.items()}, "environment"
         names = ENV
-    elif _int("SLURM_NTASKS", environ.get("SLURM_NTASKS", "1"), "SLURM_NTASKS") > 1:
+    elif _int("SLURM_STEP_NUM_TASKS", environ.get("SLURM_STEP_NUM_TASKS") or "1",
+              "SLURM_STEP_NUM_TASKS") > 1:
         return Cluster(source="slurm")
     else:
         return Cluster()

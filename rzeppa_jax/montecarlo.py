@@ -303,6 +303,17 @@ def _write_npz(path: Path, **arrays):
     _io.savez(path, **arrays)  # atomic: a killed run never leaves a half-written chunk
 
 
+def _claimed(out_dir, manifest, resume) -> Path | None:
+    """The run's chunk folder (None without ``out_dir``), claimed for this run by process 0
+    (the only one that writes; a resumed run's manifest must match)."""
+    if out_dir is None:
+        return None
+    chunk_dir = Path(out_dir) / "chunks"
+    if distributed.is_writer():
+        _io.claim(chunk_dir, manifest, resume, "chunks of an earlier run", "run")
+    return chunk_dir
+
+
 def _check_request(spec, n, chunk_size, metric) -> None:
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
         raise ValueError(f"number of samples n = {n!r}; allowed: an integer >= 1")
@@ -425,12 +436,7 @@ def monte_carlo(
     key = jax.random.key(seed)
     manifest = _manifest(spec, n, seed, beta, chunk, params, settings)
 
-    chunk_dir = None
-    if out_dir is not None:
-        chunk_dir = Path(out_dir) / "chunks"
-        if distributed.is_writer():
-            _io.claim(chunk_dir, manifest, resume, "chunks of an earlier run", "run")
-
+    chunk_dir = _claimed(out_dir, manifest, resume)
     parts = _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks,
                         chunk_dir, max_chunks, progress)
     if not parts:

@@ -14,16 +14,17 @@ from rzeppa_jax import distributed as dist
 
 def test_flags_then_environment_then_slurm_then_one_process():
     env = {"RZEPPA_COORDINATOR": "node0:1234", "RZEPPA_NUM_PROCESSES": "4",
-           "RZEPPA_PROCESS_ID": "3", "SLURM_NTASKS": "8"}
+           "RZEPPA_PROCESS_ID": "3", "SLURM_STEP_NUM_TASKS": "8"}
     c = dist.resolve("localhost:5000", 2, 1, environ=env)  # flags win
     assert (c.coordinator, c.num_processes, c.process_id, c.source) == (
         "localhost:5000", 2, 1, "flags")
     c = dist.resolve(environ=env)
     assert (c.coordinator, c.num_processes, c.process_id, c.source) == (
         "node0:1234", 4, 3, "environment")
-    c = dist.resolve(environ={"SLURM_NTASKS": "8"})
+    c = dist.resolve(environ={"SLURM_STEP_NUM_TASKS": "8", "SLURM_NTASKS": "8"})
     assert c.source == "slurm" and c.multi  # JAX's own detection reads Slurm's variables
-    for environ in ({}, {"SLURM_NTASKS": "1"}):  # one task: nothing to join
+    # one task, or a plain command in a batch script of several (no srun step): one process
+    for environ in ({}, {"SLURM_STEP_NUM_TASKS": "1"}, {"SLURM_NTASKS": "8"}):
         c = dist.resolve(environ=environ)
         assert c.source == "single" and not c.multi
     dist.initialize(dist.resolve(environ={}))  # a no-op for one process
