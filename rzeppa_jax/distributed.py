@@ -15,10 +15,11 @@ Where the processes learn who they are, first found wins:
    Slurm's variables (coordinator on the first node);
 4. otherwise one process: nothing is initialised.
 
-Failures are bounded in time and named: a coordinator that cannot be reached within
-``timeout_s`` is a ``DistributedError`` naming the address; a process that dies mid-run makes
-the next collective of the others fail at once (Gloo: "connection closed by peer"), which the
-commands report with what to do (``--resume`` on every process) and exit 1.
+Failures are bounded in time and named: processes that have not all joined within the join
+time-out (``RZEPPA_JOIN_TIMEOUT``, default 120 s) each print one line naming the coordinator
+and exit 1 (``initialize``); a process that dies mid-run makes the next collective of the
+others fail at once (Gloo: "connection closed by peer"), which the commands report with what
+to do (``--resume`` on every process) and exit 1 (``abandon``).
 """
 
 from __future__ import annotations
