@@ -64,7 +64,7 @@ class Cluster:
         return f"process {self.process_id} of {self.num_processes} (coordinator {self.coordinator})"
 
 
-def _int(name, value, where):
+def _int(value, where):
     try:
         return int(str(value).strip())
     except ValueError:
@@ -85,8 +85,7 @@ def resolve(coordinator=None, num_processes=None, process_id=None, environ=None)
     elif any(environ.get(v) for v in ENV.values()):
         given, source = {k: environ.get(v) for k, v in ENV.items()}, "environment"
         names = ENV
-    elif _int("SLURM_STEP_NUM_TASKS", environ.get("SLURM_STEP_NUM_TASKS") or "1",
-              "SLURM_STEP_NUM_TASKS") > 1:
+    elif _int(environ.get("SLURM_STEP_NUM_TASKS") or "1", "SLURM_STEP_NUM_TASKS") > 1:
         return Cluster(source="slurm")
     else:
         return Cluster()
@@ -95,8 +94,8 @@ def resolve(coordinator=None, num_processes=None, process_id=None, environ=None)
         raise DistributedError(
             f"{', '.join(missing)} not given; allowed: all three of {names['coordinator']}, "
             f"{names['num_processes']} and {names['process_id']} (from the {source}), or none")
-    n = _int("num_processes", given["num_processes"], names["num_processes"])
-    i = _int("process_id", given["process_id"], names["process_id"])
+    n = _int(given["num_processes"], names["num_processes"])
+    i = _int(given["process_id"], names["process_id"])
     if n < 1:
         raise DistributedError(f"{names['num_processes']} = {n}; allowed: an integer >= 1")
     if not 0 <= i < n:
@@ -134,7 +133,7 @@ def initialize(cluster: Cluster, timeout_s: float | None = None) -> None:
     XLA's own time-out would abort it with a C++ stack trace instead, from a thread no
     Python exception reaches, so a watchdog (a Python timer, which runs while the join
     blocks) ends it first.  Errors XLA raises in Python are a ``DistributedError``."""
-    if not cluster.multi or cluster.num_processes == 1 and cluster.source != "slurm":
+    if not cluster.multi:  # one process (multi: N > 1, or a Slurm step)
         return
     import threading
 
