@@ -163,27 +163,19 @@ def signal_metrics(r, samples_per_revolution: int) -> dict:
     return out
 
 
-def _one_sample(params, errors, beta, settings):
-    """One joint's metrics on the solution path ``settings`` (its lean ``irregularity``)."""
-    r, ok = settings.irregularity(make_model(params, errors, beta))
-    out = signal_metrics(r, settings.samples_per_revolution)
-    out["ok"] = ok & jnp.all(jnp.isfinite(r))
-    return out
-
-
 @eqx.filter_jit
 def _evaluate_batch(params, spec: ToleranceSpec, beta, settings, key_data, idx):
-    """Per-sample metrics and standard samples of the global sample indices ``idx`` (vmap;
-    compiled once per chunk shape, settings and device layout)."""
+    """Per-sample metrics and standard samples of the global sample indices ``idx``, the
+    joints solved together (the path's ``irregularity_batch``; compiled once per chunk
+    shape, settings and device layout)."""
     key = jax.random.wrap_key_data(key_data)
-
-    def one(i):
-        xi = spec.standard_sample(jax.random.fold_in(key, i))
-        out = _one_sample(params, spec.scale(xi), beta, settings)
-        out["xi"] = errors_to_flat(xi)
-        return out
-
-    return jax.vmap(one)(idx)
+    xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(key, i)))(idx)
+    models = jax.vmap(lambda x: make_model(params, spec.scale(x), beta))(xi)
+    r, ok = settings.irregularity_batch(models)
+    out = jax.vmap(lambda rr: signal_metrics(rr, settings.samples_per_revolution))(r)
+    out["ok"] = ok & jnp.all(jnp.isfinite(r), axis=-1)
+    out["xi"] = jax.vmap(errors_to_flat)(xi)
+    return out
 
 
 def make_evaluator(spec: ToleranceSpec, params: JointParams, beta, settings, devices=None):

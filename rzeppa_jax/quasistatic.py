@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
+from . import qs_batched
 from .dynamics import observe
 from .errors import Errors
 from .kinematics import CAGE, TWIST, CageSupport, Model, make_model, static_forces
@@ -70,6 +71,12 @@ class QuasiStaticSettings(AbstractSolutionPath):
     max_steps: Newton / trust-region iterations per angle (the trust region from the ideal
         kinematics uses 10-25, Newton along the continuation 2-4).
     chains: parallel continuation chains over the revolution (see ``_sweep``).
+    engine: how a batch of joints is swept (``irregularity_batch``, the Monte Carlo path):
+        "per-joint" (default) vmaps the single-joint sweep (optimistix's solvers, as ``solve``
+        and the gradients use); "batched" solves every joint and chain of the batch in one set
+        of loops (``qs_batched``: the same roots to 1e-12 of the peak-to-peak, a chunk program
+        that traces and compiles ~5x faster, but runs 0.5-0.7x as fast on this 2-core CPU,
+        measured: a choice for short runs, docs/performance.md).
     robust: run the trust region from every continuation predictor, before Newton (2-5 steps
         more per angle).  Where a contact passes through zero load its stiffness vanishes and
         plain Newton from the predictor may creep without meeting the tolerance (measured: 1 of
@@ -84,8 +91,14 @@ class QuasiStaticSettings(AbstractSolutionPath):
     max_steps: int = eqx.field(static=True, default=64)
     chains: int = eqx.field(static=True, default=8)
     robust: bool = eqx.field(static=True, default=False)
+    engine: str = eqx.field(static=True, default="per-joint")
+
+    ENGINES: ClassVar[tuple[str, ...]] = ("per-joint", "batched")
 
     def __check_init__(self):
+        if self.engine not in self.ENGINES:
+            raise ValueError(f"QuasiStaticSettings.engine = {self.engine!r}; allowed: "
+                             + ", ".join(repr(e) for e in self.ENGINES))
         if self.samples_per_revolution < 32:
             raise ValueError(
                 f"QuasiStaticSettings.samples_per_revolution = {self.samples_per_revolution}; "
@@ -112,12 +125,27 @@ class QuasiStaticSettings(AbstractSolutionPath):
         r, result = _irregularity(model, self)
         return r, result == optx.RESULTS.successful
 
+    def irregularity_batch(self, models: Model):
+        """(r, ok) of a batch of joints (``models`` with a leading batch axis), as
+        ``irregularity`` of each; the "batched" engine, where the contact model allows it
+        (a model that asks for the trust region along the continuation, and ``robust``
+        settings, take the per-joint engine)."""
+        batched = (self.engine == "batched" and not self.robust
+                   and not models.contact.hints.continuation_trust_region)
+        if not batched:
+            return super().irregularity_batch(models)
+        r, ok, _ = qs_batched.sweep(
+            models, self, lambda z, th, m: residual(z, th, m, self.inertial))
+        return jnp.concatenate([r, r[:, :1]], axis=1), ok
+
     def fallback(self) -> QuasiStaticSettings | None:
-        """The settings a failed sample is re-solved with: the trust region at every angle and
-        four times the step budget (None once robust: no better one here)."""
+        """The settings a failed sample is re-solved with: the per-joint engine with the trust
+        region at every angle and four times the step budget (None once robust: no better
+        one here)."""
         if self.robust:
             return None
-        return dataclasses.replace(self, robust=True, max_steps=4 * self.max_steps)
+        return dataclasses.replace(self, robust=True, max_steps=4 * self.max_steps,
+                                   engine="per-joint")
 
 
 # ----------------------------------------------------------------------------- residual

@@ -146,6 +146,11 @@ class AbstractSolutionPath(eqx.Module):
         (samples_per_revolution + 1 samples, both ends) and whether its solver succeeded;
         the lean function for ``jax.vmap`` over error samples and ``jax.grad``."""
 
+    def irregularity_batch(self, models: Model):
+        """(r, ok) of a batch of joints (``models``: a ``Model`` with a leading batch axis):
+        ``irregularity`` vmapped, unless the path has a faster way (Monte Carlo's chunks)."""
+        return jax.vmap(self.irregularity)(models)
+
     def fallback(self) -> AbstractSolutionPath | None:
         """A slower, more robust path that Monte Carlo re-solves a failed sample with, or
         None (the allocation does not use it yet)."""

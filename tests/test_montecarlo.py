@@ -117,6 +117,33 @@ def test_resume_gives_the_uninterrupted_result(tmp_path, spec, params, mc_refere
     assert full.summary["statistics"] == mc_reference.summary["statistics"]
 
 
+def test_batched_engine_gives_the_per_joint_numbers_and_flags_what_it_cannot_converge(
+        spec, params, mc_reference):
+    """The batched engine (qs_batched: a damped start, Newton along the continuation, the
+    chunk inside the loops) gives the per-joint engine's metrics of the same joints
+    (mc_reference's first chunk) to 1e-10 relative: two solvers of the same equations, both
+    to 1e-8 N m with the last Newton step below 1e-8 + 1e-10 |z| urad, so the roots and the
+    rates from them agree far inside that (measured: 7e-13 of the peak-to-peak on 16 joints,
+    experiments/qs_engines.py).  A tolerance below round-off (atol = rtol = 1e-30: traced
+    numbers, the same compiled program) cannot be met: every sample must come back failed
+    (ok False), never a converged-looking number; Monte Carlo re-solves such samples with the
+    fallback, the per-joint engine with the trust region at every angle."""
+    st = rz.QuasiStaticSettings(engine="batched")
+    out = mc.make_evaluator(spec, params, BETA, st)(jax.random.key(SEED), np.arange(CHUNK))
+    assert np.asarray(out["ok"]).all()
+    for name in mc.METRICS:
+        np.testing.assert_allclose(out[name], mc_reference.samples[name][:CHUNK], rtol=1e-10,
+                                   err_msg=name)
+    np.testing.assert_array_equal(out["xi"], mc_reference.xi[:CHUNK])
+    st = rz.QuasiStaticSettings(engine="batched", atol=1e-30, rtol=1e-30)
+    out = mc.make_evaluator(spec, params, BETA, st)(jax.random.key(SEED), np.arange(CHUNK))
+    assert not np.asarray(out["ok"]).any()
+    fb = st.fallback()
+    assert fb.engine == "per-joint" and fb.robust and fb.max_steps == 4 * st.max_steps
+    with pytest.raises(ValueError, match=r"engine = 'fast'; allowed: 'per-joint', 'batched'"):
+        rz.QuasiStaticSettings(engine="fast")
+
+
 def test_percentile_and_fraction_intervals_cover_the_truth():
     """On 200 synthetic data sets (exponential, n = 400) the 95 % intervals of P50, P95 and
     the fraction above a target contain the true value in 88-99 % of the sets (a 95 %

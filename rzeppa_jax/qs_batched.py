@@ -1,0 +1,177 @@
+"""The quasi-static sweep of a whole batch of joints with the batch inside the loops.
+
+``quasistatic._sweep`` solves one joint: optimistix root finds (a trust region from the ideal
+kinematics, then Newton along a continuation) inside a scan over the angles, vmapped over
+chains, and Monte Carlo vmaps that again over its samples.  Every vmap of a while loop makes
+JAX re-trace and re-batch the loop's body (a fixed point over which carried values are
+batched), and optimistix's loops carry a lot: tracing that program took 62 s of the Monte
+Carlo chunk's 80-150 s of compile (measured), and a persistent compilation cache cannot keep
+a trace.
+
+Here the loops are written once, over the batch: one scan over the angles of a chain, and in
+each step one while loop whose body evaluates the residual and its Jacobian for every joint
+and chain at once (``jax.vmap`` of loop-free functions only, which is cheap to trace) and
+takes a Levenberg-Marquardt step per joint.  The same loop serves the start (from the ideal
+kinematics, where a Hertz spring's stiffness vanishes and plain Newton may diverge: a damped
+start, mu0 = ``START_DAMPING``) and the continuation (from the first-order predictor
+z + z' dtheta: damping mu0 = ``NEWTON_DAMPING``, which makes each step Newton's unless the
+residual grows).  The joints of a batch iterate in lockstep (a joint that has converged is
+held); each joint reports whether every angle converged.
+
+The equations are the package's own (``quasistatic.residual``): the same roots as the
+per-joint engine, to its tolerance.  z' comes from the implicit function theorem with the
+Jacobian of the last iterate, as there.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+from .kinematics import TWIST, Model
+from .state import STATE_SCALE, start_guess
+
+# Levenberg-Marquardt damping at the first step, relative to diag(J^T J) (Marquardt's
+# scaling): a cautious start from the ideal kinematics, near-Newton along the continuation.
+START_DAMPING = 1e-3
+NEWTON_DAMPING = 1e-12
+# the damping once no length down to MIN_LENGTH lowers |G| (from Newton's 1e-12, growing
+# by 4x alone would take some 20 such rounds to damp anything)
+REJECT_DAMPING = 1e-4
+# plain Newton passes along the continuation before the line search (see _solve_angle):
+# all of them (measured on 160-joint populations, 15 deg: failures before the fallback,
+# flatness / inclination, 3 / 5 with plain Newton throughout, 5 / - after 16 plain passes,
+# and 19 of 400 flatness joints with a damped search from the first pass)
+PLAIN_STEPS = 1 << 30
+# the backtracking: the shortest fraction of a step tried, and Armijo's sufficient decrease
+MIN_LENGTH = 0.1
+ARMIJO = 1e-4
+
+
+def _value_and_jacobian(residual, z, theta, model):
+    """G(z), G_z and G_theta for one joint at one angle, in one forward-mode pass (the
+    angle one more tangent: the path rate z' needs G_theta at the root, and one copy of the
+    residual's code in the program compiles faster than two)."""
+    n = z.shape[-1]
+
+    def g(x):
+        val = residual(x[:n], x[n], model)
+        return val, val
+
+    jac, val = jax.jacfwd(g, has_aux=True)(jnp.concatenate([z, theta[None]]))
+    return val, jac
+
+
+def _over_batch(fn):
+    """fn(z, theta, model) of one joint and angle -> over joints (axis 0: z, model) and
+    chains (axis 1: z, axis 0: theta)."""
+    over_chains = jax.vmap(fn, in_axes=(0, 0, None))
+    return jax.vmap(over_chains, in_axes=(0, None, 0))
+
+
+def _solve_angle(residual, models, theta, z, done, mu0, plain_steps, max_steps, rtol, atol):
+    """Damped Newton (Levenberg-Marquardt direction, backtracking) from z (joints, chains, n)
+    at the chains' angles theta (chains,); returns (z, G, [G_z | G_theta], converged,
+    passes) (the first pass only evaluates G and its Jacobian at z, for every joint: those
+    already ``done`` are held after it).
+
+    Each pass solves (J^T J + mu D) d = -J^T G (D = diag J^T J; mu ~ 0 is Newton's step) and
+    evaluates G and its Jacobian at z + length d: accepted if Armijo's test holds (|G|^2
+    lowered by 1e-4 length of itself), else the next pass tries half the length, and after
+    ``MIN_LENGTH`` the damping grows instead.  mu shrinks after a full step.  The first
+    ``plain_steps`` passes accept any finite step: plain Newton, as the per-joint engine
+    iterates along the continuation, which crosses the shallow false minima of |G|^2 that a
+    ball-cage spring near zero load leaves (its stiffness goes as the square root of the
+    deflection: a damped search stalled in one 0.4 urad from the root at |G| = 1e-4 N m,
+    measured); the damped search is the start's, from the ideal kinematics.  One Jacobian
+    evaluation per pass, the only copy of the residual's code in the loop."""
+    val_jac = _over_batch(lambda zz, th, m: _value_and_jacobian(residual, zz, th, m))
+    shape, n = z.shape[:2], z.shape[-1]
+    # the first pass only evaluates G and G_z at z (a zero step, accepted): one copy of the
+    # Jacobian's code in the program instead of two (XLA's compile time follows its size)
+    state = (z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n, n + 1), shape + (n, n + 1)),
+             jnp.full(shape, mu0), jnp.ones(shape), done, jnp.zeros((), jnp.int32))
+
+    def cond(s):  # the first pass is no step, and always runs
+        return (s[6] == 0) | (jnp.any(~s[5]) & (s[6] <= max_steps))
+
+    def body(s):
+        z, g, jac_t, mu, length, done, it = s
+        primed = it > 0
+        jac = jac_t[..., :-1]
+        jt = jnp.swapaxes(jac, -1, -2)
+        a = jt @ jac
+        grad = jnp.einsum("...ij,...j->...i", jt, g)
+        diag = jnp.diagonal(a, axis1=-2, axis2=-1)
+        scale = diag + 1e-12 * jnp.max(diag, axis=-1, keepdims=True) + 1e-300
+        lhs = a + (mu[..., None] * scale)[..., None] * jnp.eye(n)
+        step = jnp.where(primed, -jnp.linalg.solve(lhs, grad[..., None])[..., 0], 0.0)
+        zt = z + length[..., None] * step
+        gt, jact = val_jac(zt, theta, models)
+        finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
+        armijo = jnp.sum(gt**2, axis=-1) <= (1.0 - ARMIJO * length) * jnp.sum(g**2, axis=-1)
+        accept = (finite & (armijo | (it <= plain_steps)) & ~done) | ~primed
+        # Newton's test (optimistix's Cauchy termination): a small step and a small change
+        # of the residual; a proposed full step already below tolerance ends it too (at the
+        # round-off floor of G no step lowers it)
+        small_z = jnp.max(jnp.abs(step) / (atol + rtol * jnp.abs(z)), axis=-1) < 1
+        small_g = jnp.max(jnp.abs(gt - g) / (atol + rtol * jnp.abs(g)), axis=-1) < 1
+        converged = primed & small_z & ((accept & small_g) | ~accept) & ~done
+        keep = lambda new, old: jnp.where(  # noqa: E731
+            accept.reshape(accept.shape + (1,) * (new.ndim - accept.ndim)), new, old)
+        held = ~primed | done
+        shorter = length / 2.0
+        give_up = ~accept & (shorter < MIN_LENGTH)
+        mu = jnp.where(held, mu, jnp.where(accept & (length == 1.0), mu / 3.0,
+                                           jnp.where(give_up, jnp.maximum(4.0 * mu,
+                                                                          REJECT_DAMPING), mu)))
+        length = jnp.where(held | accept | give_up, 1.0, shorter)
+        return (keep(zt, z), keep(gt, g), keep(jact, jac_t), mu, length, done | converged,
+                it + 1)
+
+    z, g, jac, _, _, done, it = jax.lax.while_loop(cond, body, state)
+    return z, g, jac, done, it
+
+
+def sweep(models: Model, settings, residual):
+    """Equilibria at the n angles of one revolution for a batch of joints (``models``: a
+    ``Model`` with a leading batch axis, e.g. ``jax.vmap(make_model)``): returns the
+    irregularity (joints, n), whether every angle of each joint converged (joints,) and the
+    batch's iterations at each step of the chains (n / chains,: lockstep, the slowest's)."""
+    n, c = settings.samples_per_revolution, settings.chains
+    theta = (2.0 * math.pi / n) * jnp.arange(n).reshape(c, n // c)
+    batch = jax.tree.leaves(models)[0].shape[0]
+    hints = models.contact.hints
+    atol = settings.atol if hints.newton_atol is None else jnp.maximum(settings.atol,
+                                                                       hints.newton_atol)
+    start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
+        models, theta[:, 0])
+    # the start's budget: the per-joint engine's trust region and Newton together
+    first_steps = settings.max_steps * (hints.trust_region_steps + 1)
+    dtheta = 2.0 * math.pi / n
+
+    def step(carry, j):
+        z, v, ok = carry
+        first = j == 0
+        # the first-order predictor (v = 0 at the start); a second-order one, z'' from the
+        # last two rates, overshot where a ball unloads (measured: lockstep 14-16 iterations
+        # at a third of the steps, against 7)
+        guess = z + v * dtheta
+        mu0 = jnp.where(first, START_DAMPING, NEWTON_DAMPING)
+        plain = jnp.where(first, 0, PLAIN_STEPS)
+        cap = jnp.where(first, first_steps, settings.max_steps)
+        th = theta[:, j]
+        undone = jnp.zeros(guess.shape[:2], bool)
+        z1, _, jac, done, its = _solve_angle(residual, models, th, guess, undone, mu0, plain,
+                                             cap, settings.rtol, atol)
+        v1 = -jnp.linalg.solve(jac[..., :-1], jac[..., -1:])[..., 0]
+        ok = ok & done & jnp.all(jnp.isfinite(v1), axis=-1)
+        return (z1, v1, ok), (STATE_SCALE * v1[..., TWIST], its)
+
+    init = (start, jnp.zeros_like(start), jnp.ones(start.shape[:2], bool))
+    (_, _, ok), (r, its) = jax.lax.scan(step, init, jnp.arange(n // c))
+    # r: (angles per chain, joints, chains) -> (joints, n) in angle order
+    r = jnp.transpose(r, (1, 2, 0)).reshape(batch, n)
+    return r, jnp.all(ok, axis=-1), its
