@@ -1,8 +1,11 @@
 """Monte Carlo throughput: the vmapped (and device-sharded) batch against a Python loop over
-single jitted simulations, in the same run, for several chunk sizes.
+single jitted simulations, in the same run, for several chunk sizes; on the quasi-static path
+both engines (``QuasiStaticSettings.engine``: "batched", the default, and "per-joint", the
+vmapped single-joint sweep it replaced), with their compile times.
 
     python experiments/bench_montecarlo.py            # quasi-static n = 256, dynamic n = 16
     python experiments/bench_montecarlo.py --quick    # fewer chunk sizes
+    python experiments/bench_montecarlo.py --qs-only  # the quasi-static rows alone
 
 Samples: the paper's error sizes as tolerances on every window and inner groove (flatness
 +-0.2 mm, inner groove radius +-0.3 mm, inclination +-0.5 deg, uniform), beta = 15 deg.
@@ -29,6 +32,9 @@ def main():
     ap.add_argument("--n-dynamic", type=int, default=16)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--qs-only", action="store_true", help="skip the dynamic rows")
+    ap.add_argument("--chunks", type=str, default=None,
+                    help="quasi-static chunk sizes, comma-separated (default 16,64,256)")
     args = ap.parse_args()
     params, beta, spec = rz.JointParams(), 15 * rz.DEG, mc.ToleranceSpec.paper()
     key = jax.random.key(0)
@@ -38,24 +44,31 @@ def main():
     # --- quasi-static: Python loop over the jitted single-sample function
     qs = rz.QuasiStaticSettings()
     single = jax.jit(lambda e: irregularity(params, e, beta, qs)[0])
-    n_loop = 32
+    n_loop = min(32, args.n)
     errs = [spec.sample(key, i) for i in range(n_loop)]
     comp, med = timed(lambda: [single(e) for e in errs], repeats=args.repeats)
     loop_rate = n_loop / med * 60
     rows.append(("quasi-static", "Python loop (jit per sample)", "-", comp, loop_rate, 1.0))
 
     chunks = (32, 128) if args.quick else (16, 64, 256)
-    for c in chunks:
-        ev = mc.make_evaluator(spec, params, beta, qs)
-        idx = np.arange(args.n)
+    if args.chunks:
+        chunks = tuple(int(c) for c in args.chunks.split(","))
+    for engine in rz.QuasiStaticSettings.ENGINES:
+        st = rz.QuasiStaticSettings(engine=engine)
+        for c in chunks:
+            ev = mc.make_evaluator(spec, params, beta, st)
+            idx = np.arange(args.n)
 
-        def run(ev=ev, c=c):
-            return [ev(key, idx[i:i + c])["peak_to_peak"] for i in range(0, args.n, c)]
+            def run(ev=ev, c=c):
+                return [ev(key, idx[i:i + c])["peak_to_peak"] for i in range(0, args.n, c)]
 
-        comp, med = timed(run, repeats=args.repeats)
-        rate = args.n / med * 60
-        rows.append(("quasi-static", f"vmap, chunk {c}", c, comp, rate, rate / loop_rate))
-        print(rows[-1], flush=True)
+            comp, med = timed(run, repeats=args.repeats)
+            rate = args.n / med * 60
+            rows.append(("quasi-static", f"{engine} engine, chunk {c}", c, comp, rate,
+                         rate / loop_rate))
+            print(rows[-1], flush=True)
+    if args.qs_only:
+        return _table(rows, args, 0)
 
     # --- dynamic (explicit Tsit5, the fast dynamic choice for studies): loop vs vmap
     dyn = rz.SolverSettings(solver="tsit5", samples_per_revolution=128)
@@ -77,8 +90,13 @@ def main():
         rows.append(("dynamic Tsit5", f"vmap, chunk {c}", c, comp, rate, rate / loop_d))
         print(rows[-1], flush=True)
 
+    _table(rows, args, nd)
+
+
+def _table(rows, args, nd):
     print(f"\nMonte Carlo throughput, beta 15 deg, paper's tolerances; n = {args.n} "
-          f"(quasi-static), {nd} (dynamic); medians of {args.repeats} (dynamic: 1) runs\n")
+          f"(quasi-static), {nd} (dynamic); medians of {args.repeats} (dynamic: 1) runs; "
+          f"compile: the first run less the median (a chunk size's first chunk)\n")
     print("| path | evaluation | chunk | compile s | samples / min | x loop |")
     print("|---|---|---|---|---|---|")
     for path, how, c, comp, rate, ratio in rows:

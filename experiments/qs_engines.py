@@ -1,0 +1,110 @@
+"""The two quasi-static engines of a Monte Carlo chunk side by side, in one run: how long each
+program takes to trace and lower and to compile (XLA), how fast it runs, whether they agree,
+and how many joints of a population each leaves unconverged before the fallback.
+
+    python experiments/qs_engines.py                    # a chunk of 16, the paper's tolerances
+    python experiments/qs_engines.py --population 160   # + first-pass failures, two populations
+
+"batched" (``QuasiStaticSettings(engine="batched")``, the default, ``rzeppa_jax.qs_batched``)
+solves the whole chunk in one set of loops; "per-joint" vmaps the single-joint sweep
+(optimistix's trust region and Newton in a scan, vmapped over chains and over the chunk).
+No compilation cache is used: each program is built from scratch in this process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import rzeppa_jax as rz
+from rzeppa_jax import montecarlo as mc
+from rzeppa_jax.kinematics import make_model
+
+
+def chunk_program(settings, params, beta):
+    def run(xi, spec):
+        models = jax.vmap(lambda x: make_model(params, spec.scale(x), beta))(xi)
+        return settings.irregularity_batch(models)
+    return jax.jit(run)
+
+
+def timings(settings, params, beta, spec, xi, repeats):
+    fn = chunk_program(settings, params, beta)
+    t0 = time.perf_counter()
+    lowered = fn.lower(xi, spec)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    t2 = time.perf_counter()
+    runs = []
+    for _ in range(repeats + 1):
+        t = time.perf_counter()
+        r, ok = jax.block_until_ready(compiled(xi, spec))
+        runs.append(time.perf_counter() - t)
+    return t1 - t0, t2 - t1, statistics.median(runs[1:]), np.asarray(r), np.asarray(ok)
+
+
+def first_pass_failures(settings, params, beta, n, chunk):
+    pops = {
+        "flatness U[-0.2, 0.2] mm": mc.ToleranceSpec.from_engineering(cage_flatness_mm=0.2),
+        "inclination U[-0.5, 0.5] deg, both rings": mc.ToleranceSpec.from_engineering(
+            inner_groove_inclination_deg=0.5, outer_groove_inclination_deg=0.5),
+    }
+    out = {}
+    for name, spec in pops.items():
+        ev = mc.make_evaluator(spec, params, beta, settings)
+        ok = np.concatenate([np.asarray(ev(jax.random.key(0), np.arange(c, c + chunk))["ok"])
+                             for c in range(0, n, chunk)])
+        out[name] = int(np.sum(~ok))
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--chunk", type=int, default=16)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--population", type=int, default=0,
+                    help="joints per population for the first-pass failure counts (0: skip)")
+    args = ap.parse_args()
+    params, beta, spec = rz.JointParams(), 15 * rz.DEG, mc.ToleranceSpec.paper()
+    key = jax.random.key(0)
+    xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(key, i)))(
+        jnp.arange(args.chunk))
+    rows, r = {}, {}
+    for engine in rz.QuasiStaticSettings.ENGINES:
+        st = rz.QuasiStaticSettings(engine=engine)
+        lower, comp, run, r[engine], ok = timings(st, params, beta, spec, xi, args.repeats)
+        rows[engine] = (lower, comp, run, int(ok.sum()))
+        print(engine, rows[engine], flush=True)
+    a, b = r["batched"][:, :-1], r["per-joint"][:, :-1]
+    ptp = np.ptp(b, axis=1, keepdims=True)
+    rms = lambda x: np.sqrt(np.mean((x - x.mean(1, keepdims=True)) ** 2, axis=1))  # noqa: E731
+    print(f"\nOne Monte Carlo chunk of {args.chunk} joints, the paper's tolerances, 15 deg, "
+          f"128 angles; run: median of {args.repeats}\n")
+    print("| engine | trace + lower s | XLA compile s | total s | run s | samples/min | "
+          "converged |")
+    print("|---|---|---|---|---|---|---|")
+    ref = rows["per-joint"]
+    for engine, (lower, comp, run, nok) in rows.items():
+        print(f"| {engine} | {lower:.1f} | {comp:.1f} | {lower + comp:.1f} "
+              f"({(ref[0] + ref[1]) / (lower + comp):.1f}x) | {run:.2f} "
+              f"({ref[2] / run:.2f}x) | {args.chunk / run * 60:.0f} | {nok}/{args.chunk} |")
+    print(f"\nagreement: max |r_batched - r_per-joint| / peak-to-peak = "
+          f"{np.max(np.abs(a - b) / ptp):.1e}; max |RMS ratio - 1| = "
+          f"{np.max(np.abs(rms(a) / rms(b) - 1)):.1e}")
+    if args.population:
+        print(f"\nfirst-pass failures (before the fallback), {args.population} joints, "
+              f"chunks of {args.chunk}:")
+        for engine in rz.QuasiStaticSettings.ENGINES:
+            st = rz.QuasiStaticSettings(engine=engine)
+            for name, k in first_pass_failures(st, params, beta, args.population,
+                                               args.chunk).items():
+                print(f"  {engine}: {name}: {k} of {args.population}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
