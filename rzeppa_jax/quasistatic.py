@@ -75,8 +75,8 @@ class QuasiStaticSettings(AbstractSolutionPath):
         "per-joint" (default) vmaps the single-joint sweep (optimistix's solvers, as ``solve``
         and the gradients use); "batched" solves every joint and chain of the batch in one set
         of loops (``qs_batched``: the same roots to 1e-12 of the peak-to-peak, a chunk program
-        that traces and compiles ~5x faster, but runs 0.5-0.7x as fast on this 2-core CPU,
-        measured: a choice for short runs, docs/performance.md).
+        that traces and compiles 4.5-6x faster; at run time 0.5-1.35x the default in three
+        measurements on a 2-core CPU; it leaves more joints to the fallback: docs/performance.md).
     robust: run the trust region from every continuation predictor, before Newton (2-5 steps
         more per angle).  Where a contact passes through zero load its stiffness vanishes and
         plain Newton from the predictor may creep without meeting the tolerance (measured: 1 of
