@@ -11,12 +11,13 @@ a trace.
 Here the loops are written once, over the batch: one scan over the angles of a chain, and in
 each step one while loop whose body evaluates the residual and its Jacobian for every joint
 and chain at once (``jax.vmap`` of loop-free functions only, which is cheap to trace) and
-takes a Levenberg-Marquardt step per joint.  The same loop serves the start (from the ideal
-kinematics, where a Hertz spring's stiffness vanishes and plain Newton may diverge: a damped
-start, mu0 = ``START_DAMPING``) and the continuation (from the first-order predictor
-z + z' dtheta: damping mu0 = ``NEWTON_DAMPING``, which makes each step Newton's unless the
-residual grows).  The joints of a batch iterate in lockstep (a joint that has converged is
-held); each joint reports whether every angle converged.
+takes a damped-Newton step per joint.  The same loop serves the start (from the ideal
+kinematics, where a Hertz spring's stiffness vanishes and plain Newton may diverge:
+Levenberg-Marquardt directions, mu0 = ``START_DAMPING``, with backtracking) and the
+continuation (from the first-order predictor z + z' dtheta: plain Newton, every finite step
+taken, as the per-joint engine iterates; see ``_solve_angle`` for why).  The joints of a
+batch iterate in lockstep (a joint that has converged is held); each joint reports whether
+every angle converged.
 
 The equations are the package's own (``quasistatic.residual``): the same roots as the
 per-joint engine, to its tolerance.  z' comes from the implicit function theorem with the
@@ -33,17 +34,17 @@ import jax.numpy as jnp
 from .kinematics import TWIST, Model
 from .state import STATE_SCALE, start_guess
 
-# Levenberg-Marquardt damping at the first step, relative to diag(J^T J) (Marquardt's
-# scaling): a cautious start from the ideal kinematics, near-Newton along the continuation.
+# Levenberg-Marquardt damping at the first pass, relative to diag(J^T J) (Marquardt's
+# scaling): a cautious start from the ideal kinematics, Newton's step along the continuation
 START_DAMPING = 1e-3
 NEWTON_DAMPING = 1e-12
 # the damping once no length down to MIN_LENGTH lowers |G| (from Newton's 1e-12, growing
 # by 4x alone would take some 20 such rounds to damp anything)
 REJECT_DAMPING = 1e-4
-# plain Newton passes along the continuation before the line search (see _solve_angle):
-# all of them (measured on 160-joint populations, 15 deg: failures before the fallback,
-# flatness / inclination, 3 / 5 with plain Newton throughout, 5 / - after 16 plain passes,
-# and 19 of 400 flatness joints with a damped search from the first pass)
+# plain Newton passes along the continuation before the backtracking (see _solve_angle):
+# all of them (measured on 160-joint populations, 15 deg, failures before the fallback,
+# flatness / inclination: 3 / 5 with plain Newton throughout, 5 / - after 16 plain passes,
+# and 19 of 400 flatness joints with gain-ratio Levenberg-Marquardt steps from the first)
 PLAIN_STEPS = 1 << 30
 # the backtracking: the shortest fraction of a step tried, and Armijo's sufficient decrease
 MIN_LENGTH = 0.1
