@@ -41,11 +41,10 @@ NEWTON_DAMPING = 1e-12
 # the damping once no length down to MIN_LENGTH lowers |G| (from Newton's 1e-12, growing
 # by 4x alone would take some 20 such rounds to damp anything)
 REJECT_DAMPING = 1e-4
-# plain Newton passes along the continuation before the backtracking (see _solve_angle):
-# all of them (measured on 160-joint populations, 15 deg, failures before the fallback,
-# flatness / inclination: 3 / 5 with plain Newton throughout, 5 / - after 16 plain passes,
-# and 19 of 400 flatness joints with gain-ratio Levenberg-Marquardt steps from the first)
-PLAIN_STEPS = 1 << 30
+# Along the continuation every pass is plain Newton (see _solve_angle): measured on 160-joint
+# populations, 15 deg, failures before the fallback, flatness / inclination: 3 / 5 with plain
+# Newton throughout, 5 / - with backtracking after 16 plain passes, and 19 of 400 flatness
+# joints with gain-ratio Levenberg-Marquardt steps from the first.
 # the backtracking: the shortest fraction of a step tried, and Armijo's sufficient decrease
 MIN_LENGTH = 0.1
 ARMIJO = 1e-4
@@ -72,17 +71,16 @@ def _over_batch(fn):
     return jax.vmap(over_chains, in_axes=(0, None, 0))
 
 
-def _solve_angle(residual, models, theta, z, done, mu0, plain_steps, max_steps, rtol, atol):
+def _solve_angle(residual, models, theta, z, mu0, plain, max_steps, rtol, atol):
     """Damped Newton (Levenberg-Marquardt direction, backtracking) from z (joints, chains, n)
-    at the chains' angles theta (chains,); returns (z, G, [G_z | G_theta], converged,
-    passes) (the first pass only evaluates G and its Jacobian at z, for every joint: those
-    already ``done`` are held after it).
+    at the chains' angles theta (chains,); returns (z, [G_z | G_theta], converged, passes)
+    (the first pass only evaluates G and its Jacobian at z).
 
     Each pass solves (J^T J + mu D) d = -J^T G (D = diag J^T J; mu ~ 0 is Newton's step) and
     evaluates G and its Jacobian at z + length d: accepted if Armijo's test holds (|G|^2
     lowered by 1e-4 length of itself), else the next pass tries half the length, and after
-    ``MIN_LENGTH`` the damping grows instead.  mu shrinks after a full step.  The first
-    ``plain_steps`` passes accept any finite step: plain Newton, as the per-joint engine
+    ``MIN_LENGTH`` the damping grows instead.  mu shrinks after a full step.  With ``plain``
+    every finite step is accepted: plain Newton, as the per-joint engine
     iterates along the continuation, which crosses the shallow false minima of |G|^2 that a
     ball-cage spring near zero load leaves (its stiffness goes as the square root of the
     deflection: a damped search stalled in one 0.4 urad from the root at |G| = 1e-4 N m,
@@ -93,10 +91,11 @@ def _solve_angle(residual, models, theta, z, done, mu0, plain_steps, max_steps, 
     # the first pass only evaluates G and G_z at z (a zero step, accepted): one copy of the
     # Jacobian's code in the program instead of two (XLA's compile time follows its size)
     state = (z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n, n + 1), shape + (n, n + 1)),
-             jnp.full(shape, mu0), jnp.ones(shape), done, jnp.zeros((), jnp.int32))
+             jnp.full(shape, mu0), jnp.ones(shape), jnp.zeros(shape, bool),
+             jnp.zeros((), jnp.int32))
 
-    def cond(s):  # the first pass is no step, and always runs
-        return (s[6] == 0) | (jnp.any(~s[5]) & (s[6] <= max_steps))
+    def cond(s):
+        return jnp.any(~s[5]) & (s[6] <= max_steps)  # the first pass is no step
 
     def body(s):
         z, g, jac_t, mu, length, done, it = s
@@ -113,7 +112,7 @@ def _solve_angle(residual, models, theta, z, done, mu0, plain_steps, max_steps, 
         gt, jact = val_jac(zt, theta, models)
         finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
         armijo = jnp.sum(gt**2, axis=-1) <= (1.0 - ARMIJO * length) * jnp.sum(g**2, axis=-1)
-        accept = (finite & (armijo | (it <= plain_steps)) & ~done) | ~primed
+        accept = (finite & (armijo | plain) & ~done) | ~primed
         # Newton's test (optimistix's Cauchy termination): a small step and a small change
         # of the residual; a proposed full step already below tolerance ends it too (at the
         # round-off floor of G no step lowers it)
@@ -132,21 +131,20 @@ def _solve_angle(residual, models, theta, z, done, mu0, plain_steps, max_steps, 
         return (keep(zt, z), keep(gt, g), keep(jact, jac_t), mu, length, done | converged,
                 it + 1)
 
-    z, g, jac, _, _, done, it = jax.lax.while_loop(cond, body, state)
-    return z, g, jac, done, it
+    z, _, jac, _, _, done, it = jax.lax.while_loop(cond, body, state)
+    return z, jac, done, it
 
 
-def sweep(models: Model, settings, residual):
+def sweep(models: Model, settings, residual, atol):
     """Equilibria at the n angles of one revolution for a batch of joints (``models``: a
-    ``Model`` with a leading batch axis, e.g. ``jax.vmap(make_model)``): returns the
+    ``Model`` with a leading batch axis, e.g. ``jax.vmap(make_model)``; ``atol`` Newton's
+    tolerance with the contact model's floor, ``quasistatic._newton_atol``): returns the
     irregularity (joints, n), whether every angle of each joint converged (joints,) and the
     batch's iterations at each step of the chains (n / chains,: lockstep, the slowest's)."""
     n, c = settings.samples_per_revolution, settings.chains
     theta = (2.0 * math.pi / n) * jnp.arange(n).reshape(c, n // c)
     batch = jax.tree.leaves(models)[0].shape[0]
     hints = models.contact.hints
-    atol = settings.atol if hints.newton_atol is None else jnp.maximum(settings.atol,
-                                                                       hints.newton_atol)
     start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
         models, theta[:, 0])
     # the start's budget: the per-joint engine's trust region and Newton together
@@ -161,12 +159,9 @@ def sweep(models: Model, settings, residual):
         # at a third of the steps, against 7)
         guess = z + v * dtheta
         mu0 = jnp.where(first, START_DAMPING, NEWTON_DAMPING)
-        plain = jnp.where(first, 0, PLAIN_STEPS)
         cap = jnp.where(first, first_steps, settings.max_steps)
-        th = theta[:, j]
-        undone = jnp.zeros(guess.shape[:2], bool)
-        z1, _, jac, done, its = _solve_angle(residual, models, th, guess, undone, mu0, plain,
-                                             cap, settings.rtol, atol)
+        z1, jac, done, its = _solve_angle(residual, models, theta[:, j], guess, mu0, ~first,
+                                          cap, settings.rtol, atol)
         v1 = -jnp.linalg.solve(jac[..., :-1], jac[..., -1:])[..., 0]
         ok = ok & done & jnp.all(jnp.isfinite(v1), axis=-1)
         return (z1, v1, ok), (STATE_SCALE * v1[..., TWIST], its)

@@ -134,8 +134,9 @@ class QuasiStaticSettings(AbstractSolutionPath):
                    and not models.contact.hints.continuation_trust_region)
         if not batched:
             return super().irregularity_batch(models)
-        r, ok, _ = qs_batched.sweep(
-            models, self, lambda z, th, m: residual(z, th, m, self.inertial))
+        r, ok, _ = qs_batched.sweep(models, self,
+                                    lambda z, th, m: residual(z, th, m, self.inertial),
+                                    _newton_atol(self, models))
         return jnp.concatenate([r, r[:, :1]], axis=1), ok
 
     def fallback(self) -> QuasiStaticSettings | None:
@@ -193,14 +194,17 @@ def _trust_region(model: Model):
     return optx.Dogleg(rtol=1e-6, atol=model.contact.hints.trust_region_atol)
 
 
+def _newton_atol(settings, model: Model):
+    """Newton's step tolerance: the settings', raised to the contact model's floor if any."""
+    floor = model.contact.hints.newton_atol
+    return settings.atol if floor is None else jnp.maximum(settings.atol, floor)
+
+
 def _newton(settings, model: Model):
     # LU on the materialised 15 x 15 Jacobian: optimistix's default linear solver for the
     # function operator gave wild steps here (cond(G_z) ~ 1e2, yet 1e7-urad iterates)
-    atol = settings.atol
-    floor = model.contact.hints.newton_atol
-    if floor is not None:
-        atol = jnp.maximum(atol, floor)
-    return optx.Newton(rtol=settings.rtol, atol=atol, linear_solver=lx.LU())
+    return optx.Newton(rtol=settings.rtol, atol=_newton_atol(settings, model),
+                       linear_solver=lx.LU())
 
 
 def _solve_one(model: Model, theta, settings: QuasiStaticSettings):
