@@ -358,6 +358,11 @@ def _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks, chu
     return parts
 
 
+# samples per device in one call of the fallback (a chunk rarely has more failures: 2 of 160
+# inclination joints and 1 of 160 flatness joints reach it, docs/performance.md)
+RETRY_BATCH = 2
+
+
 def _retry_failed(out: dict, key, settings, cache: dict, make) -> dict:
     """Re-solve the samples of a chunk that failed with the path's ``fallback()`` (slower,
     more robust), in place; ``out["retried"]`` marks them.  A sample the fallback cannot
@@ -371,11 +376,16 @@ def _retry_failed(out: dict, key, settings, cache: dict, make) -> dict:
     if "evaluate" not in cache:
         cache["evaluate"] = make(fb)
     ev = cache["evaluate"]
-    pad = (-bad.size) % ev.n_devices
-    sel = np.concatenate([bad, np.repeat(bad[:1], pad)])
-    again = ev(key, out["index"][sel])
-    for k, v in again.items():
-        out[k][bad] = v[: bad.size]
+    # in batches of one fixed size (the last padded with copies of its first sample), so
+    # that one compiled fallback program serves every chunk: the shape is part of the
+    # program, and chunks fail in different numbers (a compile of minutes for each count)
+    size = RETRY_BATCH * ev.n_devices
+    for i in range(0, bad.size, size):
+        part = bad[i:i + size]
+        sel = np.concatenate([part, np.repeat(part[:1], size - part.size)])
+        again = ev(key, out["index"][sel])
+        for k, v in again.items():
+            out[k][part] = v[: part.size]
     out["retried"][bad] = True
     return out
 

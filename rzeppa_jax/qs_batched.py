@@ -15,8 +15,12 @@ takes a damped-Newton step per joint.  The same loop serves the start (from the 
 kinematics, where a Hertz spring's stiffness vanishes and plain Newton may diverge:
 Levenberg-Marquardt directions, mu0 = ``START_DAMPING``, with backtracking) and the
 continuation (from the first-order predictor z + z' dtheta: plain Newton, every finite step
-taken, as the per-joint engine iterates; see ``_solve_angle`` for why).  The joints of a
-batch iterate in lockstep (a joint that has converged is held); each joint reports whether
+taken, as the per-joint engine iterates; see ``_solve_angle`` for why).  Where plain Newton
+fails along the continuation (it may, where a ball unloads and the path turns sharply), that
+chain of that joint tries again from its last root in half the angle step, down to
+2^-``MAX_HALVINGS`` of it, growing the step again after each success: measured on 160 joints
+of the inclination population (15 deg), failures before the fallback 6 -> 2.  The joints of
+a batch iterate in lockstep (a joint that has converged is held); each joint reports whether
 every angle converged.
 
 The equations are the package's own (``quasistatic.residual``): the same roots as the
@@ -47,6 +51,8 @@ REJECT_DAMPING = 1e-4
 # joints with gain-ratio Levenberg-Marquardt steps from the first.
 # the backtracking: the shortest fraction of a step tried, and Armijo's sufficient decrease
 MIN_LENGTH = 0.1
+# a failed continuation step is tried again in halves, down to 2^-MAX_HALVINGS of it
+MAX_HALVINGS = 4
 ARMIJO = 1e-4
 
 
@@ -65,13 +71,13 @@ def _value_and_jacobian(residual, z, theta, model):
 
 
 def _over_batch(fn):
-    """fn(z, theta, model) of one joint and angle -> over joints (axis 0: z, model) and
-    chains (axis 1: z, axis 0: theta)."""
+    """fn(z, theta, model) of one joint and angle -> over joints (axis 0: z, theta, model)
+    and chains (axis 1: z, theta): every lane (joint, chain) at its own angle."""
     over_chains = jax.vmap(fn, in_axes=(0, 0, None))
-    return jax.vmap(over_chains, in_axes=(0, None, 0))
+    return jax.vmap(over_chains, in_axes=(0, 0, 0))
 
 
-def _solve_angle(residual, models, theta, z, mu0, plain, max_steps, rtol, atol):
+def _solve_angle(residual, models, theta, z, mu0, plain, active, max_steps, rtol, atol):
     """Damped Newton (Levenberg-Marquardt direction, backtracking) from z (joints, chains, n)
     at the chains' angles theta (chains,); returns (z, [G_z | G_theta], converged, passes)
     (the first pass only evaluates G and its Jacobian at z).
@@ -91,8 +97,7 @@ def _solve_angle(residual, models, theta, z, mu0, plain, max_steps, rtol, atol):
     # the first pass only evaluates G and G_z at z (a zero step, accepted): one copy of the
     # Jacobian's code in the program instead of two (XLA's compile time follows its size)
     state = (z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n, n + 1), shape + (n, n + 1)),
-             jnp.full(shape, mu0), jnp.ones(shape), jnp.zeros(shape, bool),
-             jnp.zeros((), jnp.int32))
+             jnp.full(shape, mu0), jnp.ones(shape), ~active, jnp.zeros((), jnp.int32))
 
     def cond(s):
         return jnp.any(~s[5]) & (s[6] <= max_steps)  # the first pass is no step
@@ -150,23 +155,52 @@ def sweep(models: Model, settings, residual, atol):
     # the start's budget: the per-joint engine's trust region and Newton together
     first_steps = settings.max_steps * (hints.trust_region_steps + 1)
     dtheta = 2.0 * math.pi / n
+    lanes = start.shape[:2]
 
     def step(carry, j):
         z, v, ok = carry
         first = j == 0
-        # the first-order predictor (v = 0 at the start); a second-order one, z'' from the
-        # last two rates, overshot where a ball unloads (measured: lockstep 14-16 iterations
-        # at a third of the steps, against 7)
-        guess = z + v * dtheta
         mu0 = jnp.where(first, START_DAMPING, NEWTON_DAMPING)
         cap = jnp.where(first, first_steps, settings.max_steps)
-        z1, jac, done, its = _solve_angle(residual, models, theta[:, j], guess, mu0, ~first,
-                                          cap, settings.rtol, atol)
-        v1 = -jnp.linalg.solve(jac[..., :-1], jac[..., -1:])[..., 0]
-        ok = ok & done & jnp.all(jnp.isfinite(v1), axis=-1)
+        # the interval from the last angle to this one (none at the start); a lane whose
+        # solve fails tries again from its last root in half the step, down to 2^-MAX_HALVINGS
+        # of it, and grows the step again after a success
+        theta0 = theta[:, jnp.maximum(j - 1, 0)]
+        span = jnp.where(first, 0.0, dtheta)
+        top = jnp.where(first, 0, MAX_HALVINGS)
+
+        def sub_cond(s):
+            return jnp.any(s[2] < 1.0)
+
+        def sub_body(s):
+            z, v, pos, level, ok, its = s
+            active = pos < 1.0
+            target = jnp.minimum(pos + 0.5 ** level, 1.0)
+            guess = z + v * ((target - pos) * span)[..., None]
+            # the grid angle itself at the end of the interval (not theta0 + span: round-off)
+            at = jnp.where(target == 1.0, theta[:, j], theta0 + target * span)
+            # a retry's budget is a quarter of the step's: it starts from a root, half as far;
+            # a lane that cannot converge holds the whole chunk in lockstep meanwhile
+            fresh = jnp.any(active & (level == 0))
+            budget = jnp.where(fresh, cap, max(settings.max_steps // 4, 2))
+            z1, jac, done, it = _solve_angle(residual, models, at, guess, mu0, ~first, active,
+                                             budget, settings.rtol, atol)
+            v1 = -jnp.linalg.solve(jac[..., :-1], jac[..., -1:])[..., 0]
+            good = active & done & jnp.all(jnp.isfinite(v1), axis=-1)
+            give_up = active & ~good & (level >= top)
+            moved = good | give_up  # a lane that gives up ends the interval, flagged
+            return (jnp.where(moved[..., None], z1, z), jnp.where(moved[..., None], v1, v),
+                    jnp.where(good, target, jnp.where(give_up, 1.0, pos)),
+                    jnp.where(good, jnp.maximum(level - 1, 0),
+                              jnp.where(active & ~good, level + 1, level)),
+                    ok & ~give_up, its + it)
+
+        init = (z, v, jnp.zeros(lanes), jnp.zeros(lanes, jnp.int32), ok,
+                jnp.zeros((), jnp.int32))
+        z1, v1, _, _, ok, its = jax.lax.while_loop(sub_cond, sub_body, init)
         return (z1, v1, ok), (STATE_SCALE * v1[..., TWIST], its)
 
-    init = (start, jnp.zeros_like(start), jnp.ones(start.shape[:2], bool))
+    init = (start, jnp.zeros_like(start), jnp.ones(lanes, bool))
     (_, _, ok), (r, its) = jax.lax.scan(step, init, jnp.arange(n // c))
     # r: (angles per chain, joints, chains) -> (joints, n) in angle order
     r = jnp.transpose(r, (1, 2, 0)).reshape(batch, n)

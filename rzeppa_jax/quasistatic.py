@@ -72,11 +72,12 @@ class QuasiStaticSettings(AbstractSolutionPath):
         kinematics uses 10-25, Newton along the continuation 2-4).
     chains: parallel continuation chains over the revolution (see ``_sweep``).
     engine: how a batch of joints is swept (``irregularity_batch``, the Monte Carlo path):
-        "per-joint" (default) vmaps the single-joint sweep (optimistix's solvers, as ``solve``
-        and the gradients use); "batched" solves every joint and chain of the batch in one set
-        of loops (``qs_batched``: the same roots to 1e-12 of the peak-to-peak, a chunk program
-        that traces and compiles 4.5-6x faster; at run time 0.5-1.35x the default in three
-        measurements on a 2-core CPU; it leaves more joints to the fallback: docs/performance.md).
+        "batched" (default) solves every joint and chain of the batch in one set of loops
+        (``qs_batched``: the same roots as the per-joint engine to 1e-10 of the peak-to-peak,
+        a chunk program that traces and compiles 4.5-6x faster, a failed continuation step
+        tried again in halves); "per-joint" vmaps the single-joint sweep (optimistix's
+        solvers, as ``solve`` and the gradients use; the fallback's engine).  Figures:
+        docs/performance.md.
     robust: run the trust region from every continuation predictor, before Newton (2-5 steps
         more per angle).  Where a contact passes through zero load its stiffness vanishes and
         plain Newton from the predictor may creep without meeting the tolerance (measured: 1 of
@@ -91,7 +92,7 @@ class QuasiStaticSettings(AbstractSolutionPath):
     max_steps: int = eqx.field(static=True, default=64)
     chains: int = eqx.field(static=True, default=8)
     robust: bool = eqx.field(static=True, default=False)
-    engine: str = eqx.field(static=True, default="per-joint")
+    engine: str = eqx.field(static=True, default="batched")
 
     ENGINES: ClassVar[tuple[str, ...]] = ("per-joint", "batched")
 

@@ -38,10 +38,13 @@ def mc_reference(spec, params):
 
 
 def test_vmapped_batch_equals_single_simulations(spec, params, mc_reference, qs_runs):
-    """Each sample's metrics equal those of the same errors simulated alone with
-    rz.simulate (the quasi-static program of the other tests): 1e-10 relative (both solve to
-    1e-8 N m from the same start; batched and single linear algebra may differ in the last
-    bits)."""
+    """Each sample's metrics (the default, batched engine: qs_batched, the chunk inside the
+    loops) equal those of the same errors simulated alone with rz.simulate (the per-joint
+    engine, optimistix's solvers, the quasi-static program of the other tests): 1e-10
+    relative.  Two solvers of the same equations, both to 1e-8 N m with the last Newton step
+    below 1e-8 + 1e-10 |z| urad, so the roots and the rates from them agree far inside that
+    (measured: 7e-13 of the peak-to-peak on 16 joints, experiments/qs_engines.py)."""
+    assert rz.QuasiStaticSettings().engine == "batched"
     qs_runs("ideal", 15.0)
     assert mc_reference.ok.all()
     key = jax.random.key(SEED)
@@ -117,31 +120,56 @@ def test_resume_gives_the_uninterrupted_result(tmp_path, spec, params, mc_refere
     assert full.summary["statistics"] == mc_reference.summary["statistics"]
 
 
-def test_batched_engine_gives_the_per_joint_numbers_and_flags_what_it_cannot_converge(
-        spec, params, mc_reference):
-    """The batched engine (qs_batched: a damped start, Newton along the continuation, the
-    chunk inside the loops) gives the per-joint engine's metrics of the same joints
-    (mc_reference's first chunk) to 1e-10 relative: two solvers of the same equations, both
-    to 1e-8 N m with the last Newton step below 1e-8 + 1e-10 |z| urad, so the roots and the
-    rates from them agree far inside that (measured: 7e-13 of the peak-to-peak on 16 joints,
-    experiments/qs_engines.py).  A tolerance below round-off (atol = rtol = 1e-30: traced
-    numbers, the same compiled program) cannot be met: every sample must come back failed
-    (ok False), never a converged-looking number; Monte Carlo re-solves such samples with the
-    fallback, the per-joint engine with the trust region at every angle."""
-    st = rz.QuasiStaticSettings(engine="batched")
-    out = mc.make_evaluator(spec, params, BETA, st)(jax.random.key(SEED), np.arange(CHUNK))
-    assert np.asarray(out["ok"]).all()
-    for name in mc.METRICS:
-        np.testing.assert_allclose(out[name], mc_reference.samples[name][:CHUNK], rtol=1e-10,
-                                   err_msg=name)
-    np.testing.assert_array_equal(out["xi"], mc_reference.xi[:CHUNK])
-    st = rz.QuasiStaticSettings(engine="batched", atol=1e-30, rtol=1e-30)
+def test_the_batched_engine_flags_what_it_cannot_converge(spec, params):
+    """A tolerance below round-off (atol = rtol = 1e-30: traced numbers, the same compiled
+    program as the default's) cannot be met: every sample of the batched engine must come
+    back failed (ok False), never a converged-looking number, however many times it halves
+    its step; Monte Carlo re-solves such samples with the fallback, the per-joint engine with
+    the trust region at every angle."""
+    st = rz.QuasiStaticSettings(atol=1e-30, rtol=1e-30)
     out = mc.make_evaluator(spec, params, BETA, st)(jax.random.key(SEED), np.arange(CHUNK))
     assert not np.asarray(out["ok"]).any()
     fb = st.fallback()
     assert fb.engine == "per-joint" and fb.robust and fb.max_steps == 4 * st.max_steps
     with pytest.raises(ValueError, match=r"engine = 'fast'; allowed: 'per-joint', 'batched'"):
         rz.QuasiStaticSettings(engine="fast")
+
+
+@pytest.mark.slow  # stage 2: the per-joint engine's chunk program (4.6 min cold, 2026-12-20)
+def test_per_joint_engine_gives_the_batched_numbers(spec, params, mc_reference):
+    """The per-joint engine (selectable, and the fallback's) gives the default engine's
+    metrics of the same joints (mc_reference's first chunk) to 1e-10 relative: the bound of
+    test_vmapped_batch_equals_single_simulations, for the same reason."""
+    st = rz.QuasiStaticSettings(engine="per-joint")
+    out = mc.make_evaluator(spec, params, BETA, st)(jax.random.key(SEED), np.arange(CHUNK))
+    assert np.asarray(out["ok"]).all()
+    for name in mc.METRICS:
+        np.testing.assert_allclose(out[name], mc_reference.samples[name][:CHUNK], rtol=1e-10,
+                                   err_msg=name)
+    np.testing.assert_array_equal(out["xi"], mc_reference.xi[:CHUNK])
+
+
+@pytest.mark.slow  # stage 2: the fallback's single-joint program (8.1 min cold, 2026-12-20)
+def test_a_step_the_batched_engine_halves_lands_on_the_robust_solution(params):
+    """Joint 0 of the inclination population below (seed 0) is one where plain Newton fails
+    along the continuation (measured: one of its chains, at step 4 of 16, did not converge
+    from the predictor) and the batched engine converges by halving the step.  It must
+    converge without the fallback (n_retried = 0) and give the metrics of the fallback (the
+    per-joint engine with the trust region at every angle: a different path to the same
+    roots) to 1e-10, the bound above: the halved steps reach the same equilibria, not a
+    neighbouring branch."""
+    spec = mc.ToleranceSpec.from_engineering(inner_groove_inclination_deg=0.5,
+                                             outer_groove_inclination_deg=0.5)
+    res = mc.monte_carlo(spec, CHUNK, 0, BETA, params, chunk_size=CHUNK)
+    assert res.ok.all() and res.summary["n_retried"] == 0
+    # the fallback's settings: robust with 4x the steps (with the default 64 the robust
+    # engine itself stops short of the tolerance at 112.5 deg on this joint: measured)
+    one = rz.simulate(params, spec.sample(jax.random.key(0), 0), BETA,
+                      rz.QuasiStaticSettings().fallback())
+    m = mc.signal_metrics(one.irregularity, one.samples_per_revolution)
+    for name in mc.METRICS:
+        np.testing.assert_allclose(res.samples[name][0], float(m[name]), rtol=1e-10,
+                                   err_msg=name)
 
 
 def test_percentile_and_fraction_intervals_cover_the_truth():
@@ -268,7 +296,7 @@ class _Path:
 
 def test_failed_samples_are_resolved_by_the_fallback_path():
     """``_retry_failed`` re-evaluates exactly the failed samples with the fallback path's
-    evaluator (padded to the device count), writes its outputs in place, marks them
+    evaluator (in batches of one fixed size), writes its outputs in place, marks them
     ``retried``, and leaves the converged samples bit-identical; a sample the fallback
     cannot solve stays failed."""
     calls = []
@@ -293,26 +321,39 @@ def test_failed_samples_are_resolved_by_the_fallback_path():
 
     got = mc._retry_failed(chunk(), None, _Path(), {}, make)
     assert len(calls) == 1 and sorted(set(calls[0].tolist())) == [1, 3, 5]
-    assert calls[0].size % 2 == 0  # padded to the 2 devices
+    # one fixed shape (RETRY_BATCH per device, padded with copies), whatever the count: one
+    # compiled fallback program for every chunk
+    assert calls[0].size == mc.RETRY_BATCH * 2
     np.testing.assert_array_equal(got["ok"], [True, True, True, True, True, False])
     np.testing.assert_array_equal(got["peak_to_peak"], [0.1, 2.0, 0.3, 4.0, 0.5, 6.0])
     np.testing.assert_array_equal(got["retried"], [False, True, False, True, False, True])
+    # more failures than one batch holds: several calls of that same shape, each failed
+    # sample evaluated, none twice but the padding
+    calls.clear()
+    many = {k: np.array(v) for k, v in chunk().items()}
+    many["ok"][:] = False
+    got = mc._retry_failed(many, None, _Path(), {}, make)
+    assert [c.size for c in calls] == [mc.RETRY_BATCH * 2] * 2
+    assert sorted(set(np.concatenate(calls).tolist())) == list(range(6))
+    np.testing.assert_array_equal(got["peak_to_peak"], 1.0 + np.arange(6))
     # a path with no fallback leaves failures as they are, and nothing is evaluated
     calls.clear()
     again = mc._retry_failed(chunk(), None, _Path(True), {}, make)
     assert not calls and again["ok"].sum() == 3 and not again["retried"].any()
 
 
-@pytest.mark.slow  # one extra compilation (~1.5 min): CI's second stage
+@pytest.mark.slow  # stage 2: the fallback's chunk program (that of the test below: one compile)
 def test_a_forced_failure_is_flagged_and_counted(spec, params):
-    """max_steps = 2 cannot converge the trust region from the ideal kinematics (it takes
-    10-25 steps), and robust settings have no fallback left, so both samples fail for good:
-    each must come back flagged (ok False), counted (n_failed = 2, none re-solved) and with
-    no statistics computed from nothing; never a number that looks like a joint.  (The same
-    max_steps without robust is re-solved by the fallback: measured, both converge.)"""
-    st = rz.QuasiStaticSettings(max_steps=2, robust=True)
-    assert st.fallback() is None
-    res = mc.monte_carlo(spec, 2, SEED, BETA, params, settings=st, chunk_size=2, target=1e-9)
+    """The fallback's own settings (the per-joint engine, the trust region at every angle, 4x
+    the steps) with a tolerance below round-off (atol = rtol = 1e-30, traced: the very
+    program that re-solves failed samples, RETRY_BATCH of them at a time) cannot converge,
+    and they have no fallback left, so both samples fail for good: each must come back
+    flagged (ok False), counted (n_failed = 2, none re-solved) and with no statistics
+    computed from nothing; never a number that looks like a joint."""
+    st = rz.QuasiStaticSettings(atol=1e-30, rtol=1e-30).fallback()
+    assert st.fallback() is None and st.robust and st.engine == "per-joint"
+    res = mc.monte_carlo(spec, 2, SEED, BETA, params, settings=st,
+                         chunk_size=mc.RETRY_BATCH, target=1e-9)
     assert not res.ok.any()
     s = res.summary
     assert s["n_failed"] == 2 and s["n_retried"] == 0
