@@ -79,8 +79,9 @@ def _over_batch(fn):
 
 def _solve_angle(residual, models, theta, z, mu0, plain, active, max_steps, rtol, atol):
     """Damped Newton (Levenberg-Marquardt direction, backtracking) from z (joints, chains, n)
-    at the chains' angles theta (chains,); returns (z, [G_z | G_theta], converged, passes)
-    (the first pass only evaluates G and its Jacobian at z).
+    at each lane's angle theta (joints, chains), the lanes where ``active`` is false held as
+    converged; returns (z, [G_z | G_theta], converged, passes) (the first pass only
+    evaluates G and its Jacobian at z).
 
     Each pass solves (J^T J + mu D) d = -J^T G (D = diag J^T J; mu ~ 0 is Newton's step) and
     evaluates G and its Jacobian at z + length d: accepted if Armijo's test holds (|G|^2
@@ -176,6 +177,9 @@ def sweep(models: Model, settings, residual, atol):
             z, v, pos, level, ok, its = s
             active = pos < 1.0
             target = jnp.minimum(pos + 0.5 ** level, 1.0)
+            # the first-order predictor (v = 0 at the start); a second-order one, z'' from
+            # the last two rates, overshot where a ball unloads (measured: lockstep 14-16
+            # iterations at a third of the steps, against 7)
             guess = z + v * ((target - pos) * span)[..., None]
             # the grid angle itself at the end of the interval (not theta0 + span: round-off)
             at = jnp.where(target == 1.0, theta[:, j], theta0 + target * span)
