@@ -149,7 +149,7 @@ def test_per_joint_engine_gives_the_batched_numbers(spec, params, mc_reference):
     np.testing.assert_array_equal(out["xi"], mc_reference.xi[:CHUNK])
 
 
-@pytest.mark.slow  # stage 2: the fallback's single-joint program (8.1 min cold, 2026-12-20)
+@pytest.mark.slow  # stage 2: the fallback's chunk program (one compile for it and two below)
 def test_a_step_the_batched_engine_halves_lands_on_the_robust_solution(params):
     """Joint 0 of the inclination population below (seed 0) is one where plain Newton fails
     along the continuation (measured: one of its chains, at step 4 of 16, did not converge
@@ -162,13 +162,15 @@ def test_a_step_the_batched_engine_halves_lands_on_the_robust_solution(params):
                                              outer_groove_inclination_deg=0.5)
     res = mc.monte_carlo(spec, CHUNK, 0, BETA, params, chunk_size=CHUNK)
     assert res.ok.all() and res.summary["n_retried"] == 0
-    # the fallback's settings: robust with 4x the steps (with the default 64 the robust
-    # engine itself stops short of the tolerance at 112.5 deg on this joint: measured)
-    one = rz.simulate(params, spec.sample(jax.random.key(0), 0), BETA,
-                      rz.QuasiStaticSettings().fallback())
-    m = mc.signal_metrics(one.irregularity, one.samples_per_revolution)
+    # the fallback's own program (robust with 4x the steps: with the default 64 the robust
+    # engine stops short of the tolerance at 112.5 deg on this joint, measured), on the
+    # fallback's batch shape (sample 0 twice)
+    fb = mc.make_evaluator(spec, params, BETA, rz.QuasiStaticSettings().fallback())
+    one = fb(jax.random.key(0), np.zeros(mc.RETRY_BATCH, np.int64))
+    assert np.asarray(one["ok"]).all()
+    np.testing.assert_array_equal(one["xi"][0], res.xi[0])  # the same joint
     for name in mc.METRICS:
-        np.testing.assert_allclose(res.samples[name][0], float(m[name]), rtol=1e-10,
+        np.testing.assert_allclose(res.samples[name][0], one[name][0], rtol=1e-10,
                                    err_msg=name)
 
 
@@ -342,7 +344,7 @@ def test_failed_samples_are_resolved_by_the_fallback_path():
     assert not calls and again["ok"].sum() == 3 and not again["retried"].any()
 
 
-@pytest.mark.slow  # stage 2: the fallback's chunk program (that of the test below: one compile)
+@pytest.mark.slow  # stage 2: the fallback's chunk program (one compile for three tests)
 def test_a_forced_failure_is_flagged_and_counted(spec, params):
     """The fallback's own settings (the per-joint engine, the trust region at every angle, 4x
     the steps) with a tolerance below round-off (atol = rtol = 1e-30, traced: the very
