@@ -195,8 +195,7 @@ def sweep(models: Model, settings, residual, atol):
             moved = good | give_up  # a lane that gives up ends the interval, flagged
             return (jnp.where(moved[..., None], z1, z), jnp.where(moved[..., None], v1, v),
                     jnp.where(good, target, jnp.where(give_up, 1.0, pos)),
-                    jnp.where(good, jnp.maximum(level - 1, 0),
-                              jnp.where(active & ~good, level + 1, level)),
+                    jnp.where(good, jnp.maximum(level - 1, 0), level + (active & ~good)),
                     ok & ~give_up, its + it)
 
         init = (z, v, jnp.zeros(lanes), jnp.zeros(lanes, jnp.int32), ok,

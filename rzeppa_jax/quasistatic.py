@@ -74,7 +74,7 @@ class QuasiStaticSettings(AbstractSolutionPath):
     engine: how a batch of joints is swept (``irregularity_batch``, the Monte Carlo path):
         "batched" (default) solves every joint and chain of the batch in one set of loops
         (``qs_batched``: the same roots as the per-joint engine to 1e-10 of the peak-to-peak,
-        a chunk program that traces and compiles 4.5-6x faster, a failed continuation step
+        a chunk program that traces and compiles 4.5-7x faster, a failed continuation step
         tried again in halves); "per-joint" vmaps the single-joint sweep (optimistix's
         solvers, as ``solve`` and the gradients use; the fallback's engine).  Figures:
         docs/performance.md.
