@@ -245,10 +245,22 @@ def linear_contributions(spec: ToleranceSpec, params, beta, settings=None) -> di
     settings = QuasiStaticSettings() if settings is None else settings
     flat0 = jnp.zeros(len(FIELDS) * N_BALLS)
 
+    def model_of(flat):
+        return make_model(params, errors_from_flat(flat), beta)
+
     def trace(flat):
         return irregularity(params, errors_from_flat(flat), beta, settings)[0][:-1]
 
-    g = np.asarray(jax.jit(jax.jacfwd(trace))(flat0))  # (n_theta, 30)
+    def jacobian(flat):
+        if not settings.batched_engine(jax.vmap(model_of)(flat[None])):
+            return jax.jacfwd(trace)(flat)  # forward mode through the per-joint solves
+        # the batched engine's roots, then the implicit-function tangents at them (no solver
+        # differentiated: a smaller program, docs/performance.md)
+        _, _, z, jac = settings.roots_batch(jax.vmap(model_of)(flat[None]))
+        return jax.jacfwd(lambda f: settings.rates_at_roots(model_of(f), z[0], jac[0])[:-1])(
+            flat)
+
+    g = np.asarray(jax.jit(jacobian)(flat0))  # (n_theta, 30)
     t = np.concatenate([np.asarray(getattr(spec.half_width, f)) for f in FIELDS])
     var = np.concatenate([np.asarray(getattr(spec.variance_factor(), f)) for f in FIELDS])
     term = t**2 * var * np.mean(g**2, axis=0)

@@ -141,15 +141,22 @@ def _solve_angle(residual, models, theta, z, mu0, plain, active, max_steps, rtol
     return z, jac, done, it
 
 
-def sweep(models: Model, settings, residual, atol):
+def angles(settings):
+    """The sweep's input angles, (chains, n / chains): chain c runs over consecutive ones."""
+    n, c = settings.samples_per_revolution, settings.chains
+    return (2.0 * math.pi / n) * jnp.arange(n).reshape(c, n // c)
+
+
+def sweep(models: Model, settings, residual, atol, roots: bool = False):
     """Equilibria at the n angles of one revolution for a batch of joints (``models``: a
     ``Model`` with a leading batch axis, e.g. ``jax.vmap(make_model)``; ``atol`` Newton's
     tolerance with the contact model's floor, ``quasistatic._newton_atol``): returns the
     irregularity (joints, n), whether every angle of each joint converged (joints,) and the
-    batch's iterations at each step of the chains (n / chains,: lockstep, the slowest's)."""
+    batch's iterations at each step of the chains (n / chains,: lockstep, the slowest's);
+    with ``roots``, also the roots z (joints, n, 15) and [G_z | G_theta] there
+    (joints, n, 15, 16), in angle order, for ``rates_at_roots``."""
     n, c = settings.samples_per_revolution, settings.chains
-    theta = (2.0 * math.pi / n) * jnp.arange(n).reshape(c, n // c)
-    batch = jax.tree.leaves(models)[0].shape[0]
+    theta = angles(settings)
     hints = models.contact.hints
     start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
         models, theta[:, 0])
@@ -174,7 +181,7 @@ def sweep(models: Model, settings, residual, atol):
             return jnp.any(s[2] < 1.0)
 
         def sub_body(s):
-            z, v, pos, level, ok, its = s
+            z, v, pos, level, ok, its = s[:6]
             active = pos < 1.0
             target = jnp.minimum(pos + 0.5 ** level, 1.0)
             # the first-order predictor (v = 0 at the start); a second-order one, z'' from
@@ -193,18 +200,55 @@ def sweep(models: Model, settings, residual, atol):
             good = active & done & jnp.all(jnp.isfinite(v1), axis=-1)
             give_up = active & ~good & (level >= top)
             moved = good | give_up  # a lane that gives up ends the interval, flagged
-            return (jnp.where(moved[..., None], z1, z), jnp.where(moved[..., None], v1, v),
-                    jnp.where(good, target, jnp.where(give_up, 1.0, pos)),
-                    jnp.where(good, jnp.maximum(level - 1, 0), level + (active & ~good)),
-                    ok & ~give_up, its + it)
+            out = (jnp.where(moved[..., None], z1, z), jnp.where(moved[..., None], v1, v),
+                   jnp.where(good, target, jnp.where(give_up, 1.0, pos)),
+                   jnp.where(good, jnp.maximum(level - 1, 0), level + (active & ~good)),
+                   ok & ~give_up, its + it)
+            if roots:  # the Jacobian at the root, for the gradient (rates_at_roots)
+                out = out + (jnp.where(moved[..., None, None], jac, s[6]),)
+            return out
 
         init = (z, v, jnp.zeros(lanes), jnp.zeros(lanes, jnp.int32), ok,
                 jnp.zeros((), jnp.int32))
-        z1, v1, _, _, ok, its = jax.lax.while_loop(sub_cond, sub_body, init)
-        return (z1, v1, ok), (STATE_SCALE * v1[..., TWIST], its)
+        if roots:
+            init = init + (jnp.zeros(z.shape + (z.shape[-1] + 1,)),)
+        s = jax.lax.while_loop(sub_cond, sub_body, init)
+        z1, v1, ok, its = s[0], s[1], s[4], s[5]
+        out = (STATE_SCALE * v1[..., TWIST], its) + ((z1, s[6]) if roots else ())
+        return (z1, v1, ok), out
 
     init = (start, jnp.zeros_like(start), jnp.ones(lanes, bool))
-    (_, _, ok), (r, its) = jax.lax.scan(step, init, jnp.arange(n // c))
-    # r: (angles per chain, joints, chains) -> (joints, n) in angle order
-    r = jnp.transpose(r, (1, 2, 0)).reshape(batch, n)
+    (_, _, ok), out = jax.lax.scan(step, init, jnp.arange(n // c))
+
+    r, its = _angle_order(out[0]), out[1]
+    if roots:
+        return r, jnp.all(ok, axis=-1), its, _angle_order(out[2]), _angle_order(out[3])
     return r, jnp.all(ok, axis=-1), its
+
+
+def _angle_order(x):
+    """A scan output (angles per chain, joints, chains, ...) -> (joints, n, ...) in the order
+    of the angles (``angles``: chain-major)."""
+    x = jnp.moveaxis(x, 0, 2)
+    return x.reshape(x.shape[:1] + (x.shape[1] * x.shape[2],) + x.shape[3:])
+
+
+def rates_at_roots(residual, model: Model, theta, z, jac):
+    """The irregularity of one joint at its roots z (n, 15) at the angles theta (n,), with
+    [G_z | G_theta] there (n, 15, 16) (``sweep(..., roots=True)``), differentiable with
+    respect to ``model`` by the implicit function theorem and free of loops: the gradient
+    program differentiates no solver.
+
+    Held fixed (stop-gradient) z and the Jacobian; z is then moved by the tangent of one
+    Newton correction, z - G_z^{-1} (G - G held), whose value is z and whose derivative is
+    dz*/dp = -G_z^{-1} G_p, exactly the root's; the rate z' = -G_z^{-1} G_theta is evaluated
+    at that z, so its derivative carries both the root's motion and the model's own."""
+    def one(th, z0, j0):
+        z0, j0 = jax.lax.stop_gradient((z0, j0))
+        g = residual(z0, th, model)
+        z1 = z0 - jnp.linalg.solve(j0[:, :-1], g - jax.lax.stop_gradient(g))
+        _, jac1 = _value_and_jacobian(residual, z1, th, model)
+        v = -jnp.linalg.solve(jac1[:, :-1], jac1[:, -1])
+        return STATE_SCALE * v[TWIST]
+
+    return jax.vmap(one)(theta, z, jac)

@@ -13,7 +13,10 @@ revolution at once (``jax.vmap``), and differentiates it by the implicit functio
 * the irregularity omega_o / omega_in - 1 = d twist*/d theta comes from the same linearisation,
   G_z z' = -G_theta (implicit differentiation, not finite differences of the sampled curve);
 * gradients with respect to errors and parameters go through optimistix's ``ImplicitAdjoint``
-  (one linear solve per angle, no unrolled Newton iterations).
+  (one linear solve per angle, no unrolled Newton iterations); for a batch on the batched
+  engine (the allocation's), ``roots_batch`` solves forward and ``rates_at_roots``
+  differentiates one Newton correction and the rate at the roots: the same gradient, and a
+  reverse pass with no solver in it.
 
 The coordinates are the same scaled relative ones as the dynamic path (``simulate``): z is the
 deviation from the ideal kinematics in units of 1 urad.  Every angle starts from the ideal
@@ -131,14 +134,36 @@ class QuasiStaticSettings(AbstractSolutionPath):
         ``irregularity`` of each; the "batched" engine, where the contact model allows it
         (a model that asks for the trust region along the continuation, and ``robust``
         settings, take the per-joint engine)."""
-        batched = (self.engine == "batched" and not self.robust
-                   and not models.contact.hints.continuation_trust_region)
-        if not batched:
+        if not self.batched_engine(models):
             return super().irregularity_batch(models)
         r, ok, _ = qs_batched.sweep(models, self,
                                     lambda z, th, m: residual(z, th, m, self.inertial),
                                     _newton_atol(self, models))
         return jnp.concatenate([r, r[:, :1]], axis=1), ok
+
+    def batched_engine(self, models: Model) -> bool:
+        """Whether ``irregularity_batch`` takes the batched engine for these models (static)."""
+        return (self.engine == "batched" and not self.robust
+                and not models.contact.hints.continuation_trust_region)
+
+    def roots_batch(self, models: Model):
+        """The batched engine's sweep with its roots: (r, ok, z, jac) (``qs_batched.sweep``
+        with ``roots``), for ``rates_at_roots``; forward only (no gradient flows through)."""
+        models = jax.lax.stop_gradient(models)
+        r, ok, _, z, jac = qs_batched.sweep(models, self,
+                                            lambda z, th, m: residual(z, th, m, self.inertial),
+                                            _newton_atol(self, models), roots=True)
+        return jnp.concatenate([r, r[:, :1]], axis=1), ok, z, jac
+
+    def rates_at_roots(self, model: Model, z, jac):
+        """One joint's irregularity (n + 1 samples, both ends) at its roots from
+        ``roots_batch``, differentiable with respect to ``model`` by the implicit function
+        theorem without differentiating a solver (``qs_batched.rates_at_roots``): equal to
+        ``irregularity``'s, value and gradient, to the solver's tolerance."""
+        theta = qs_batched.angles(self).reshape(-1)
+        r = qs_batched.rates_at_roots(lambda zz, th, m: residual(zz, th, m, self.inertial),
+                                      model, theta, z, jac)
+        return jnp.concatenate([r, r[:1]])
 
     def fallback(self) -> QuasiStaticSettings | None:
         """The settings a failed sample is re-solved with: the per-joint engine with the trust

@@ -188,7 +188,7 @@ def real_allocations():
 
 
 @pytest.mark.xdist_group("allocation")
-@pytest.mark.slow  # stage 2: two real allocations (~8 min cold, measured)
+@pytest.mark.slow  # stage 2: two real allocations (8.4 min cold with the compile, 2026-12-20)
 def test_real_allocation_meets_target_on_fresh_sample(real_allocations):
     for target, res in real_allocations.items():
         rep = res.report
@@ -216,7 +216,7 @@ def test_tighter_target_never_costs_less(real_allocations):
 
 
 @pytest.mark.xdist_group("allocation")
-@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~5 min cold)
+@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~1.5 min cold)
 def test_infeasible_target_says_tightest_achievable():
     """1e-3 % at P80 is below what 5 um / 0.01 deg allow (~3-5e-3 %): a clear error with the
     tightest achievable value, not a silent non-answer."""
@@ -287,7 +287,7 @@ def test_cli_allocate_rejects_bad_input(tmp_path):
 
 
 @pytest.mark.xdist_group("allocation")
-@pytest.mark.slow  # stage 2: the allocation's program for two processes (~5 min cold)
+@pytest.mark.slow  # stage 2: two processes compile the allocation's program (7 min, 2026-12-20)
 def test_two_processes_allocate_what_one_process_allocates(tmp_path):
     """Issue 22: `rzeppa allocate` as two cooperating processes (jax.distributed, Gloo over
     localhost; each evaluates half of every chunk) ends where one process ends: the same

@@ -131,7 +131,7 @@ def test_example_montecarlo_runs(tmp_path, open_report):
 
 
 @pytest.mark.xdist_group("allocation")
-@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~5 min cold)
+@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~1.5 min cold)
 def test_example_allocation_runs(tmp_path, open_report):
     out = tmp_path / "al"
     args = ["allocate", "--config", str(EXAMPLES / "allocation.toml"), "--beta", "15",

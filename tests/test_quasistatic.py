@@ -142,7 +142,7 @@ def _fd_check(evaluate, case, metric):
 
 @pytest.mark.parametrize("case", ERROR_CASES)
 @pytest.mark.xdist_group("allocation")  # the allocation's program: one worker, one compile
-@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~5 min cold)
+@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~1.5 min cold)
 def test_implicit_gradient_matches_finite_differences(qs_evaluator, case):
     """d(RMS irregularity)/d(each of the 30 errors) by implicit differentiation against
     finite differences, each entry against its own size (issue 20: not the largest entry's,
@@ -175,7 +175,7 @@ def _assert_entries(y, g, fd, floor, label):
 
 @pytest.mark.parametrize("metric", ["order_2", "peak_to_peak"])
 @pytest.mark.xdist_group("allocation")
-@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~5 min cold)
+@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~1.5 min cold)
 def test_implicit_gradient_of_other_metrics_matches_finite_differences(qs_evaluator, metric):
     """Issue 20: not only the RMS: the order-2 amplitude and the (sampled) peak-to-peak the
     allocation constrains, under the paper's flatness error, by the same test and bound (the

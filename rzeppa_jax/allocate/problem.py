@@ -1,5 +1,6 @@
 """The allocation problem and its model evaluations: the decision variables, the per-sample
-metric and its gradient (vmapped reverse passes through the solution path), the evaluation
+metric and its gradient (the implicit-function gradient at the batched engine's roots, or
+reverse passes through the per-joint solution path), the evaluation
 store that makes a run resumable, and the percentile constraint."""
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .. import _io, distributed, metrics
 from ..errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from ..kinematics import make_model
+from ..quasistatic import QuasiStaticSettings
 from ..montecarlo import FIELD_KEY, SPEC_KEYS, ToleranceSpec, _to_host, model_hash
 from ..units import DEG
 from .costs import ISO_2768, MODEL_UPPER, PROCESS_LIMIT, default_costs
@@ -91,10 +93,31 @@ def sample_metric(params, flat_errors, beta, settings, weights):
 @eqx.filter_jit
 def _batch_value_and_grad(params, beta, settings, flat_errors, weights):
     """Per-sample metric and its gradient w.r.t. the sample's 30 errors (n, 30) [m, rad].
-    The metric is selected by a traced weight vector, and the tolerance parametrisation
+    On the batched engine (``QuasiStaticSettings.batched_engine``) the chunk is solved
+    forward and the gradient taken at its roots (``QuasiStaticSettings.rates_at_roots``: no
+    solver in the reverse pass); otherwise reverse mode through each sample's sweep
+    (optimistix's ``ImplicitAdjoint``).  Both are the implicit-function gradient of the same
+    roots.  The metric is selected by a traced weight vector, and the tolerance parametrisation
     (errors = t * xi, so d/dt = xi * d/d errors) is applied outside: one program serves every
     metric, tolerance vector and angle (and tests/test_quasistatic.py's check of the implicit
     gradient against finite differences)."""
+
+    models = jax.vmap(lambda e: make_model(params, errors_from_flat(e), beta))(flat_errors)
+    if isinstance(settings, QuasiStaticSettings) and settings.batched_engine(models):
+        # the batched engine's roots, then the gradient by the implicit function theorem at
+        # them: the reverse pass differentiates no loop (docs/performance.md, the allocation)
+        _, ok, z, jac = settings.roots_batch(models)
+
+        def metric_at_roots(e, zz, jj):
+            r = settings.rates_at_roots(make_model(params, errors_from_flat(e), beta), zz, jj)
+            return jnp.asarray(weights) @ metric_vector(r, settings.samples_per_revolution), r
+
+        def one_at_roots(e, zz, jj):
+            (y, r), g = jax.value_and_grad(metric_at_roots, has_aux=True)(e, zz, jj)
+            return y, g, jnp.all(jnp.isfinite(r))
+
+        y, g, finite = jax.vmap(one_at_roots)(flat_errors, z, jac)
+        return y, g, ok & finite
 
     def one(e):
         (y, ok), g = jax.value_and_grad(
@@ -164,11 +187,12 @@ class EvaluationStore:
 
 class SampleEvaluator:
     """Per-sample metric and gradient w.r.t. the 30 half-widths for standard samples xi,
-    in device-sharded chunks of ``chunk_size`` (4: the reverse-mode program of a chunk of 4
-    compiles and first runs in ~160 s on this machine; one of 16 had not after 6.5 min).
-    One compiled program serves the optimisation, the bound checks and the verification (a
-    forward-only program would save ~30 % per evaluation but cost another ~50 s of
-    compilation)."""
+    in device-sharded chunks of ``chunk_size`` (4).  On the batched quasi-static engine (the
+    default) the chunk is solved forward and differentiated at its roots (``rates_at_roots``:
+    measured, 87 s to trace and compile against the per-joint reverse-mode program's 5-8 min,
+    experiments/alloc_gradient.py); other paths (the clearance model) take reverse mode through
+    the per-joint sweep (a chunk of 16 of that one had not compiled after 6.5 min).
+    One compiled program serves the optimisation, the bound checks and the verification."""
 
     def __init__(self, params, settings, metric: str, chunk_size: int = 4, devices=None,
                  store: EvaluationStore | None = None):
