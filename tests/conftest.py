@@ -235,3 +235,35 @@ def open_report():
         return {"text": text, "answer": answer, "refs": {r for r, _, _, a in nums if a}}
 
     return run
+
+
+# ----------------------------------------------------------------------------- timing log
+# RZEPPA_TEST_TIMES=1 (.ci/run sets it): a line per finished test as it finishes (on xdist's
+# controller: the workers' reports), with the run's elapsed time, the worker and the test's
+# setup + call + teardown time, so that a run cut off by CI's limit still says where its time
+# went (pytest's --durations prints only at the end).
+_TIMES = {"t0": None, "config": None, "parts": {}}
+
+
+def pytest_configure(config):
+    import time
+
+    _TIMES["t0"], _TIMES["config"] = time.monotonic(), config
+
+
+def pytest_runtest_logreport(report):
+    if not os.environ.get("RZEPPA_TEST_TIMES"):
+        return
+    import time
+
+    parts = _TIMES["parts"]
+    parts[report.nodeid] = parts.get(report.nodeid, 0.0) + report.duration
+    if report.when != "teardown":
+        return
+    worker = getattr(getattr(getattr(report, "node", None), "gateway", None), "id", "-")
+    reporter = _TIMES["config"].pluginmanager.get_plugin("terminalreporter")
+    line = (f"ci-time {time.monotonic() - _TIMES['t0']:6.0f} s {worker} "
+            f"{parts.pop(report.nodeid):6.1f} s {report.nodeid}")
+    if reporter is not None:
+        reporter.ensure_newline()
+        reporter.write_line(line)

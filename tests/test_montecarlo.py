@@ -135,18 +135,12 @@ def test_the_batched_engine_flags_what_it_cannot_converge(spec, params):
         rz.QuasiStaticSettings(engine="fast")
 
 
-@pytest.mark.slow  # stage 2: the per-joint engine's chunk program (4.6 min cold, 2026-12-20)
-def test_per_joint_engine_gives_the_batched_numbers(spec, params, mc_reference):
-    """The per-joint engine (selectable, and the fallback's) gives the default engine's
-    metrics of the same joints (mc_reference's first chunk) to 1e-10 relative: the bound of
-    test_vmapped_batch_equals_single_simulations, for the same reason."""
-    st = rz.QuasiStaticSettings(engine="per-joint")
-    out = mc.make_evaluator(spec, params, BETA, st)(jax.random.key(SEED), np.arange(CHUNK))
-    assert np.asarray(out["ok"]).all()
-    for name in mc.METRICS:
-        np.testing.assert_allclose(out[name], mc_reference.samples[name][:CHUNK], rtol=1e-10,
-                                   err_msg=name)
-    np.testing.assert_array_equal(out["xi"], mc_reference.xi[:CHUNK])
+# The per-joint engine (selectable, and the fallback's) against the default batched one: the
+# test above compares the batched chunk with rz.simulate (the per-joint sweep, unbatched), and
+# the one below the batched chunk with the fallback's chunk program (the per-joint engine
+# vmapped over the chunk, robust), both to 1e-10.  A test of the per-joint chunk program at
+# the default settings of its own cost 4.6 min of compile (2026-12-20) for no check the two
+# do not make.
 
 
 @pytest.mark.slow  # stage 2: the fallback's chunk program (one compile for it and two below)
@@ -443,11 +437,11 @@ def test_contributions_figure_only_where_estimated(tmp_path, capsys):
     assert not (out8 / "contributions.png").exists()
 
 
-@pytest.mark.slow  # ~3 min: compiles jax.jacfwd through the quasi-static solve
+@pytest.mark.slow  # stage 2: the tangents at the batched roots and a per-joint program (~4 min)
 def test_linear_check_matches_finite_differences(tmp_path):
     """`--linear-check` (issue 20: never run before): the first-order mean square
     sum_i t_i^2 E[xi_i^2] <G_i^2>, G the Jacobian of the irregularity trace by implicit
-    differentiation (jax.jacfwd through the quasi-static solve), equals the same sum with G
+    differentiation (forward tangents at the batched engine's roots), equals the same sum with G
     by central differences of the solve itself (h = 1e-7 m, 1/3000 of the tolerance:
     truncation ~(h / 0.3 mm)^2 ~ 1e-7, the solve's round-off ~1e-12 / (2 h G) ~ 1e-6; bound
     1e-4), through the command line."""
@@ -458,7 +452,10 @@ def test_linear_check_matches_finite_differences(tmp_path):
                      "quasistatic", "--n", "8", "--chunk-size", str(CHUNK), "--seed", str(SEED),
                      "--linear-check", "--out", str(out), "--quiet", "--no-report"]) == 0
     lin = json.loads((out / "montecarlo.json").read_text())["contributions_first_order"]
-    assert lin["share_of_mean"] == {"inner_groove_radius_mm": 1.0}
+    # the one active type carries the whole first-order mean square (its share is two sums of
+    # the same six terms divided: 1 to round-off)
+    assert list(lin["share_of_mean"]) == ["inner_groove_radius_mm"]
+    assert abs(lin["share_of_mean"]["inner_groove_radius_mm"] - 1) < 1e-14
     params, h, t = rz.JointParams(), 1e-7, 0.3 * rz.MM
     trace = jax.jit(lambda e: irregularity(params, e, BETA)[0][:-1])
     total = 0.0
