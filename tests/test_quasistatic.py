@@ -207,11 +207,14 @@ def test_implicit_gradient_matches_dynamic_gradient(params, qs_gradient, case, s
     errors = jax.tree.map(lambda x: scale * x, rz.PAPER_CASES[case]())
     res = rz.simulate(params, errors, 15 * rz.DEG, rz.QuasiStaticSettings())
     assert float(jnp.min(res.obs.ball_groove_force)) > 2.0
-    _, g_s = qs_gradient(flat(errors))
     from rzeppa_jax import sensitivity as sz  # the reverse-mode program, metric RMS as here
 
-    g_s = g_s[0]
+    # the dynamic gradient first: this group's worker compiles its program (minutes) while
+    # the allocation group's worker compiles the quasi-static one, which this worker then
+    # loads from the shared compilation cache instead of compiling it at the same time
+    # (measured on a cold run: 799 s for the first of these two tests, both compiled here)
     g_d = flat(sz.value_and_grad(params, errors, 15 * rz.DEG, sz.Metric("rms")).errors)
+    g_s = qs_gradient(flat(errors))[1][0]
     rel = np.linalg.norm(g_s - g_d) / np.linalg.norm(g_d)
     print(f"\n{case} x {scale}: |g_qs - g_dyn| / |g_dyn| = {rel:.2e}")
     assert rel < 0.02

@@ -1,5 +1,6 @@
 """Run every tutorial's commands, as the pages show them, and keep what they print and write
-for the site: ``python docs/tutorials/run.py [PAGE ...]``.
+for the site: ``python docs/tutorials/run.py [--shard K/N] [PAGE ...]`` (``--shard``: the
+K-th of N disjoint sets of the pages, for N processes side by side).
 
 A tutorial page's commands are the lines starting with ``rzeppa `` inside its ```bash blocks.
 Each runs in this process through the command line's entry point (``rzeppa_jax.cli.main``,
@@ -67,13 +68,41 @@ def run_page(page: Path) -> bool:
     return ok
 
 
+# Each page's commands' wall time in seconds, for ``--shard`` to balance the shards by; a page
+# missing here counts as 60 s (none is measured in this form yet: the pages split by name).
+WEIGHTS: dict[str, float] = {}
+
+
+def shard(chosen: list[Path], k: int, n: int) -> list[Path]:
+    """Shard k of n (1-based) of the pages: heaviest first, each to the lightest shard so far,
+    so that n processes (``--shard K/N``) run every page once, their times about equal."""
+    loads, shards = [0.0] * n, [[] for _ in range(n)]
+    for p in sorted(chosen, key=lambda p: (-WEIGHTS.get(p.stem, 60.0), p.stem)):
+        i = loads.index(min(loads))
+        shards[i].append(p)
+        loads[i] += WEIGHTS.get(p.stem, 60.0)
+    return sorted(shards[k - 1])
+
+
 def main(argv=None) -> int:
-    names = sys.argv[1:] if argv is None else argv
+    names = sys.argv[1:] if argv is None else list(argv)
+    part = None
+    if names and names[0].startswith("--shard"):
+        spec = names.pop(0).partition("=")[2] or names.pop(0)
+        k, _, n = spec.partition("/")
+        if not (k.isdigit() and n.isdigit() and 1 <= int(k) <= int(n)):
+            print(f"--shard {spec}: allowed K/N with 1 <= K <= N", file=sys.stderr)
+            return 2
+        part = (int(k), int(n))
     GENERATED.mkdir(exist_ok=True)
     link = GENERATED / "examples"
-    if not link.exists():
+    try:  # (two runs of disjoint pages may start together: .ci/run)
         link.symlink_to(ROOT / "examples", target_is_directory=True)
+    except FileExistsError:
+        pass
     chosen = [p for p in pages() if not names or p.stem in names]
+    if part is not None:
+        chosen = shard(chosen, *part)
     os.chdir(GENERATED)
     ok = all([run_page(p) for p in chosen])
     return 0 if ok else 1
