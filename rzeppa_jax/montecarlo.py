@@ -240,7 +240,7 @@ def linear_contributions(spec: ToleranceSpec, params, beta, settings=None) -> di
     irregularity trace with respect to the 30 errors (implicit differentiation of the
     quasi-static path, exact where every ball stays loaded), E[ms] = sum_i t_i^2 E[xi_i^2]
     <G_i^2>.  The cross-check of ``contributions`` for small tolerances."""
-    from .quasistatic import QuasiStaticSettings, irregularity
+    from .quasistatic import QuasiStaticSettings
 
     settings = QuasiStaticSettings() if settings is None else settings
     flat0 = jnp.zeros(len(FIELDS) * N_BALLS)
@@ -248,13 +248,8 @@ def linear_contributions(spec: ToleranceSpec, params, beta, settings=None) -> di
     def model_of(flat):
         return make_model(params, errors_from_flat(flat), beta)
 
-    def trace(flat):
-        return irregularity(params, errors_from_flat(flat), beta, settings)[0][:-1]
-
     def jacobian(flat):
-        if not settings.batched_engine(jax.vmap(model_of)(flat[None])):
-            return jax.jacfwd(trace)(flat)  # forward mode through the per-joint solves
-        # the batched engine's roots, then the implicit-function tangents at them (no solver
+        # the sweep's roots, then the implicit-function tangents at them (no solver
         # differentiated: a smaller program, docs/performance.md)
         _, _, z, jac = settings.roots_batch(jax.vmap(model_of)(flat[None]))
         return jax.jacfwd(lambda f: settings.rates_at_roots(model_of(f), z[0], jac[0])[:-1])(

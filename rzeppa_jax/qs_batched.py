@@ -56,7 +56,7 @@ MAX_HALVINGS = 4
 ARMIJO = 1e-4
 
 
-def _value_and_jacobian(residual, z, theta, model):
+def value_and_jacobian(residual, z, theta, model):
     """G(z), G_z and G_theta for one joint at one angle, in one forward-mode pass (the
     angle one more tangent: the path rate z' needs G_theta at the root, and one copy of the
     residual's code in the program compiles faster than two)."""
@@ -93,7 +93,7 @@ def _solve_angle(residual, models, theta, z, mu0, plain, active, max_steps, rtol
     deflection: a damped search stalled in one 0.4 urad from the root at |G| = 1e-4 N m,
     measured); the damped search is the start's, from the ideal kinematics.  One Jacobian
     evaluation per pass, the only copy of the residual's code in the loop."""
-    val_jac = _over_batch(lambda zz, th, m: _value_and_jacobian(residual, zz, th, m))
+    val_jac = _over_batch(lambda zz, th, m: value_and_jacobian(residual, zz, th, m))
     shape, n = z.shape[:2], z.shape[-1]
     # the first pass only evaluates G and G_z at z (a zero step, accepted): one copy of the
     # Jacobian's code in the program instead of two (XLA's compile time follows its size)
@@ -247,7 +247,7 @@ def rates_at_roots(residual, model: Model, theta, z, jac):
         z0, j0 = jax.lax.stop_gradient((z0, j0))
         g = residual(z0, th, model)
         z1 = z0 - jnp.linalg.solve(j0[:, :-1], g - jax.lax.stop_gradient(g))
-        _, jac1 = _value_and_jacobian(residual, z1, th, model)
+        _, jac1 = value_and_jacobian(residual, z1, th, model)
         v = -jnp.linalg.solve(jac1[:, :-1], jac1[:, -1])
         return STATE_SCALE * v[TWIST]
 

@@ -147,13 +147,27 @@ class QuasiStaticSettings(AbstractSolutionPath):
                 and not models.contact.hints.continuation_trust_region)
 
     def roots_batch(self, models: Model):
-        """The batched engine's sweep with its roots: (r, ok, z, jac) (``qs_batched.sweep``
-        with ``roots``), for ``rates_at_roots``; forward only (no gradient flows through)."""
+        """A batch's sweep with its roots: (r, ok, z, jac), z (joints, n, 15) and
+        [G_z | G_theta] there (joints, n, 15, 16) in angle order, for ``rates_at_roots``;
+        forward only (no gradient flows through).  The batched engine's (``qs_batched.sweep``
+        with ``roots``) where it applies, else each joint's sweep (the per-joint engine, the
+        clearance model's) and the Jacobian at its roots."""
         models = jax.lax.stop_gradient(models)
-        r, ok, _, z, jac = qs_batched.sweep(models, self,
-                                            lambda z, th, m: residual(z, th, m, self.inertial),
-                                            _newton_atol(self, models), roots=True)
-        return jnp.concatenate([r, r[:, :1]], axis=1), ok, z, jac
+        g = lambda z, th, m: residual(z, th, m, self.inertial)  # noqa: E731
+        if self.batched_engine(models):
+            r, ok, _, z, jac = qs_batched.sweep(models, self, g, _newton_atol(self, models),
+                                                roots=True)
+            return jnp.concatenate([r, r[:, :1]], axis=1), ok, z, jac
+
+        def one(model):
+            theta, z, zvel, result, _ = _sweep(model, self)
+            jac = jax.vmap(lambda zz, th: qs_batched.value_and_jacobian(g, zz, th, model)[1])(
+                z, theta)
+            r = STATE_SCALE * zvel[:, TWIST]
+            return (jnp.concatenate([r, r[:1]]), jnp.all(result == optx.RESULTS.successful),
+                    z, jac)
+
+        return jax.vmap(one)(models)
 
     def rates_at_roots(self, model: Model, z, jac):
         """One joint's irregularity (n + 1 samples, both ends) at its roots from

@@ -298,44 +298,40 @@ def test_dynamic_matches_quasistatic_under_lift_off(running):
     assert int(dyn.num_rejected_steps) < 0.1 * int(dyn.num_steps)
 
 
-@pytest.mark.slow  # ~5 min: compiles the implicit gradient of the clearance model (run by hand)
+@pytest.mark.slow  # stage 2: the allocation's program on the clearance model (its own compile)
 def test_implicit_gradient_matches_finite_differences():
-    """d(mean square irregularity)/d(cage flatness) of the clearance model, by implicit
-    differentiation, at the ideal joint (15 deg, every contact in one state over the whole
-    revolution), against central differences combined by Richardson extrapolation from
-    h = 2e-9 and 1e-9 m.  Plain central differences converge as h^2 here (measured on a
-    variant of the contact law faded in over 100 nm, since reverted: 1.3e-4 at 1e-9, 5.1e-4
-    at 2e-9 of the largest component, ~1e-6 after the extrapolation); allowed 2e-5, which the
-    law as it stands passes (run by hand at this stop).  And under the paper's flatness error,
-    where balls lift off (below)."""
-    import importlib
+    """d(RMS irregularity)/d(cage flatness) of the clearance model, by implicit
+    differentiation as the allocation computes it (``SampleEvaluator``: each joint's sweep,
+    then the gradient at its roots), at the ideal joint (15 deg, every contact in one state
+    over the whole revolution), against central differences of the same program's values
+    combined by Richardson extrapolation from h = 2e-9 and 1e-9 m.  Plain central differences
+    converge as h^2 here (measured on a variant of the contact law faded in over 100 nm, since
+    reverted: 1.3e-4 at 1e-9, 5.1e-4 at 2e-9 of the largest component, ~1e-6 after the
+    extrapolation); allowed 2e-5.  And under the paper's flatness error, where balls lift off
+    (below)."""
+    from rzeppa_jax import allocate as al
+    from rzeppa_jax.errors import errors_to_flat
 
-    from rzeppa_jax.state import prepared as _prepared
-
-    qs = importlib.import_module("rzeppa_jax.quasistatic")
     p = rz.JointParams(contact=ClearanceContact())
-    P, E, B, S = _prepared(p, rz.Errors(), 15 * rz.DEG, rz.QuasiStaticSettings())
+    ev = al.SampleEvaluator(p, rz.QuasiStaticSettings(), "rms")
 
-    def f(h, e_other):
-        e = rz.Errors(cage_flatness=h, inner_groove_radius=e_other.inner_groove_radius,
-                      outer_groove_radius=e_other.outer_groove_radius,
-                      inner_groove_inclination=e_other.inner_groove_inclination,
-                      outer_groove_inclination=e_other.outer_groove_inclination)
-        r, _ = qs.irregularity(P, e, B, S)
-        return metrics.mean_square(r)
+    def check(x0, h):
+        """gradient w.r.t. the six flatness entries, and Richardson-combined central
+        differences from h and h / 2, from one batch: x0, then +-h, +-h/2 on each entry."""
+        rows = [x0]
+        for step in (h, h / 2):
+            for sign in (1, -1):
+                for i in range(6):
+                    x = x0.copy()
+                    x[i] += sign * step  # cage_flatness: the first six entries
+                    rows.append(x)
+        y, g, ok = ev.at_errors(np.stack(rows), 15 * rz.DEG)
+        assert ok.all()
+        f = y[1:].reshape(2, 2, 6)
+        central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
+        return g[0, :6], (4 * central[1] - central[0]) / 3
 
-    vg = jax.jit(jax.value_and_grad(f))
-    h0 = np.zeros(6)
-    _, g = vg(jnp.asarray(h0), E)
-    g = np.asarray(g)
-
-    def central(i, step):
-        d = np.zeros(6)
-        d[i] = step
-        return (float(vg(jnp.asarray(h0 + d), E)[0]) - float(vg(jnp.asarray(h0 - d), E)[0])) / (
-            2 * step)
-
-    fd = np.array([(4 * central(i, 1e-9) - central(i, 2e-9)) / 3 for i in range(6)])
+    g, fd = check(np.zeros(30), 2e-9)
     scale = np.max(np.abs(g))
     assert scale > 0
     assert np.max(np.abs(fd - g)) < 2e-5 * scale, np.abs(fd - g) / scale
@@ -344,12 +340,9 @@ def test_implicit_gradient_matches_finite_differences():
     # curves sharply (per-angle JVP against central differences: 0.14 % off at h = 1e-9,
     # 2.3 % at 4e-9, i.e. ~h^2 on a nm scale), so the steps are halved again: Richardson from
     # h = 1e-9 and 5e-10 (noise ~1e-14 relative / h: far below): measured 2.1e-5 of the
-    # largest entry (four entries below 2e-6); allowed 1e-4
-    h0 = np.asarray(rz.paper_flatness().cage_flatness)
-    _, g_flat = vg(jnp.asarray(h0), E)
-    g_flat = np.asarray(g_flat)
+    # largest entry (of the mean square; four entries below 2e-6); allowed 1e-4
+    g_flat, fd = check(np.asarray(errors_to_flat(rz.paper_flatness())), 1e-9)
     assert np.all(np.isfinite(g_flat))
-    fd = np.array([(4 * central(i, 5e-10) - central(i, 1e-9)) / 3 for i in range(6)])
     scale = np.max(np.abs(g_flat))
     err = np.abs(fd - g_flat) / scale
     print("lift-off state: |FD - gradient| / largest =", err)

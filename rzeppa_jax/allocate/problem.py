@@ -93,19 +93,20 @@ def sample_metric(params, flat_errors, beta, settings, weights):
 @eqx.filter_jit
 def _batch_value_and_grad(params, beta, settings, flat_errors, weights):
     """Per-sample metric and its gradient w.r.t. the sample's 30 errors (n, 30) [m, rad].
-    On the batched engine (``QuasiStaticSettings.batched_engine``) the chunk is solved
-    forward and the gradient taken at its roots (``QuasiStaticSettings.rates_at_roots``: no
-    solver in the reverse pass); otherwise reverse mode through each sample's sweep
-    (optimistix's ``ImplicitAdjoint``).  Both are the implicit-function gradient of the same
-    roots.  The metric is selected by a traced weight vector, and the tolerance parametrisation
+    On the quasi-static path the chunk is solved forward (``roots_batch``: the batched engine,
+    or each joint's sweep where the contact model asks for the trust region along the
+    continuation) and the gradient taken at its roots (``rates_at_roots``: no solver in the
+    reverse pass); another path, reverse mode through ``irregularity``.  The metric is
+    selected by a traced weight vector, and the tolerance parametrisation
     (errors = t * xi, so d/dt = xi * d/d errors) is applied outside: one program serves every
     metric, tolerance vector and angle (and tests/test_quasistatic.py's check of the implicit
     gradient against finite differences)."""
 
     models = jax.vmap(lambda e: make_model(params, errors_from_flat(e), beta))(flat_errors)
-    if isinstance(settings, QuasiStaticSettings) and settings.batched_engine(models):
-        # the batched engine's roots, then the gradient by the implicit function theorem at
-        # them: the reverse pass differentiates no loop (docs/performance.md, the allocation)
+    if isinstance(settings, QuasiStaticSettings):
+        # the chunk's roots (the batched engine's, or each joint's sweep: the clearance
+        # model's), then the gradient by the implicit function theorem at them: the reverse
+        # pass differentiates no loop (docs/performance.md, the allocation)
         _, ok, z, jac = settings.roots_batch(models)
 
         def metric_at_roots(e, zz, jj):
