@@ -240,22 +240,15 @@ def linear_contributions(spec: ToleranceSpec, params, beta, settings=None) -> di
     irregularity trace with respect to the 30 errors (implicit differentiation of the
     quasi-static path, exact where every ball stays loaded), E[ms] = sum_i t_i^2 E[xi_i^2]
     <G_i^2>.  The cross-check of ``contributions`` for small tolerances."""
-    from .quasistatic import QuasiStaticSettings
+    from .quasistatic import QuasiStaticSettings, irregularity
 
     settings = QuasiStaticSettings() if settings is None else settings
     flat0 = jnp.zeros(len(FIELDS) * N_BALLS)
 
-    def model_of(flat):
-        return make_model(params, errors_from_flat(flat), beta)
+    def trace(flat):
+        return irregularity(params, errors_from_flat(flat), beta, settings)[0][:-1]
 
-    def jacobian(flat):
-        # the sweep's roots, then the implicit-function tangents at them (no solver
-        # differentiated: a smaller program, docs/performance.md)
-        _, _, z, jac = settings.roots_batch(jax.vmap(model_of)(flat[None]))
-        return jax.jacfwd(lambda f: settings.rates_at_roots(model_of(f), z[0], jac[0])[:-1])(
-            flat)
-
-    g = np.asarray(jax.jit(jacobian)(flat0))  # (n_theta, 30)
+    g = np.asarray(jax.jit(jax.jacfwd(trace))(flat0))  # (n_theta, 30)
     t = np.concatenate([np.asarray(getattr(spec.half_width, f)) for f in FIELDS])
     var = np.concatenate([np.asarray(getattr(spec.variance_factor(), f)) for f in FIELDS])
     term = t**2 * var * np.mean(g**2, axis=0)

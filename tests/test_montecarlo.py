@@ -437,11 +437,11 @@ def test_contributions_figure_only_where_estimated(tmp_path, capsys):
     assert not (out8 / "contributions.png").exists()
 
 
-@pytest.mark.slow  # stage 2: the tangents at the batched roots and a per-joint program (~4 min)
+@pytest.mark.slow  # ~3 min: compiles jax.jacfwd through the quasi-static solve
 def test_linear_check_matches_finite_differences(tmp_path):
     """`--linear-check` (issue 20: never run before): the first-order mean square
     sum_i t_i^2 E[xi_i^2] <G_i^2>, G the Jacobian of the irregularity trace by implicit
-    differentiation (forward tangents at the batched engine's roots), equals the same sum with G
+    differentiation (jax.jacfwd through the quasi-static solve), equals the same sum with G
     by central differences of the solve itself (h = 1e-7 m, 1/3000 of the tolerance:
     truncation ~(h / 0.3 mm)^2 ~ 1e-7, the solve's round-off ~1e-12 / (2 h G) ~ 1e-6; bound
     1e-4), through the command line."""
