@@ -13,8 +13,8 @@ revolution at once (``jax.vmap``), and differentiates it by the implicit functio
 * the irregularity omega_o / omega_in - 1 = d twist*/d theta comes from the same linearisation,
   G_z z' = -G_theta (implicit differentiation, not finite differences of the sampled curve);
 * gradients with respect to errors and parameters go through optimistix's ``ImplicitAdjoint``
-  (one linear solve per angle, no unrolled Newton iterations); for a batch on the batched
-  engine (the allocation's), ``roots_batch`` solves forward and ``rates_at_roots``
+  (one linear solve per angle, no unrolled Newton iterations); for a batch (the
+  allocation's, on either engine), ``roots_batch`` solves forward and ``rates_at_roots``
   differentiates one Newton correction and the rate at the roots: the same gradient, and a
   reverse pass with no solver in it.
 
@@ -136,10 +136,12 @@ class QuasiStaticSettings(AbstractSolutionPath):
         settings, take the per-joint engine)."""
         if not self.batched_engine(models):
             return super().irregularity_batch(models)
-        r, ok, _ = qs_batched.sweep(models, self,
-                                    lambda z, th, m: residual(z, th, m, self.inertial),
-                                    _newton_atol(self, models))
+        r, ok, _ = qs_batched.sweep(models, self, self._residual, _newton_atol(self, models))
         return jnp.concatenate([r, r[:, :1]], axis=1), ok
+
+    def _residual(self, z, theta, model: Model):
+        """``residual`` with these settings' inertial loads: G(z, theta; model)."""
+        return residual(z, theta, model, self.inertial)
 
     def batched_engine(self, models: Model) -> bool:
         """Whether ``irregularity_batch`` takes the batched engine for these models (static)."""
@@ -153,7 +155,7 @@ class QuasiStaticSettings(AbstractSolutionPath):
         with ``roots``) where it applies, else each joint's sweep (the per-joint engine, the
         clearance model's) and the Jacobian at its roots."""
         models = jax.lax.stop_gradient(models)
-        g = lambda z, th, m: residual(z, th, m, self.inertial)  # noqa: E731
+        g = self._residual
         if self.batched_engine(models):
             r, ok, _, z, jac = qs_batched.sweep(models, self, g, _newton_atol(self, models),
                                                 roots=True)
@@ -175,8 +177,7 @@ class QuasiStaticSettings(AbstractSolutionPath):
         theorem without differentiating a solver (``qs_batched.rates_at_roots``): equal to
         ``irregularity``'s, value and gradient, to the solver's tolerance."""
         theta = qs_batched.angles(self).reshape(-1)
-        r = qs_batched.rates_at_roots(lambda zz, th, m: residual(zz, th, m, self.inertial),
-                                      model, theta, z, jac)
+        r = qs_batched.rates_at_roots(self._residual, model, theta, z, jac)
         return jnp.concatenate([r, r[:1]])
 
     def fallback(self) -> QuasiStaticSettings | None:

@@ -1,6 +1,6 @@
 """The allocation problem and its model evaluations: the decision variables, the per-sample
-metric and its gradient (the implicit-function gradient at the batched engine's roots, or
-reverse passes through the per-joint solution path), the evaluation
+metric and its gradient (the implicit-function gradient at the roots of the quasi-static
+sweep, no solver in the reverse pass), the evaluation
 store that makes a run resumable, and the percentile constraint."""
 
 from __future__ import annotations
@@ -190,9 +190,9 @@ class SampleEvaluator:
     """Per-sample metric and gradient w.r.t. the 30 half-widths for standard samples xi,
     in device-sharded chunks of ``chunk_size`` (4).  On the batched quasi-static engine (the
     default) the chunk is solved forward and differentiated at its roots (``rates_at_roots``:
-    measured, 87 s to trace and compile against the per-joint reverse-mode program's 5-8 min,
-    experiments/alloc_gradient.py); other paths (the clearance model) take reverse mode through
-    the per-joint sweep (a chunk of 16 of that one had not compiled after 6.5 min).
+    measured, 87 s to trace and compile against 417 s for reverse mode through the per-joint
+    sweep, experiments/alloc_gradient.py); the clearance model's chunk is solved joint by joint
+    and differentiated at its roots the same way.
     One compiled program serves the optimisation, the bound checks and the verification."""
 
     def __init__(self, params, settings, metric: str, chunk_size: int = 4, devices=None,
