@@ -122,15 +122,30 @@ def qs_runs(params):
 
 
 @pytest.fixture(scope="session")
-def dyn_metric(params):
-    """Mean-square irregularity at 15 deg and its gradient through diffeqsolve (a
-    ``Sensitivity``): the sensitivity module's one compiled program (Tsit5 at constant steps,
-    ``GRADIENT_SETTINGS``), shared with tests/test_sensitivity.py, so one compile serves
-    every reverse-mode test.  Raises SimulationError if the solve fails."""
+def dyn_gradient(params):
+    """``dyn_gradient(case, scale=1.0, metric="rms")``: the metric of the irregularity at
+    15 deg and its gradient through diffeqsolve (a ``Sensitivity``) under ``scale`` times the
+    paper's error ``case`` ("ideal": none), each computed once per worker: the sensitivity
+    module's one compiled program (Tsit5 at constant steps, ``GRADIENT_SETTINGS``), whose run
+    is ~1 min on a slow CI machine, shared by tests/test_sensitivity.py, test_quasistatic.py
+    and test_robustness.py (the same states there).  Raises SimulationError if the solve
+    fails."""
+    import jax
+
     from rzeppa_jax import sensitivity
 
-    metric = sensitivity.Metric("mean_square")
-    return lambda e: sensitivity.value_and_grad(params, e, 15 * rz.DEG, metric)
+    done = {}
+
+    def get(case, scale=1.0, metric="rms"):
+        key = (case, float(scale), metric)
+        if key not in done:
+            errors = None if case == "ideal" else jax.tree.map(
+                lambda x: scale * x, rz.PAPER_CASES[case]())
+            done[key] = sensitivity.value_and_grad(params, errors, 15 * rz.DEG,
+                                                   sensitivity.Metric(metric))
+        return done[key]
+
+    return get
 
 
 # ----------------------------------------------------------------------------- report.html
@@ -237,18 +252,87 @@ def open_report():
     return run
 
 
+# ----------------------------------------------------------------------------- tutorials
+def _tutorial_runner():
+    """docs/tutorials/run.py, the script that runs a tutorial page's commands for the site."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "docs" / "tutorials" / "run.py"
+    spec = importlib.util.spec_from_file_location("tutorial_runner", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def tutorial():
+    """``tutorial(stem)``: run the tutorial page docs/tutorials/STEM.md once (its commands,
+    as the page shows them, in docs/generated/, as the site's build needs them: .ci/run builds
+    the site from these runs) and return docs/generated/, where its ``--out results/NAME``
+    folders are.  A command exiting non-zero fails the test, with what it printed."""
+    runner, done = _tutorial_runner(), {}
+
+    def run(stem):
+        if stem not in done:
+            page = runner.DOCS / "tutorials" / f"{stem}.md"
+            runner.prepare()
+            if not runner.run_page(page):
+                printed = "\n".join(p.read_text() for p in
+                                    sorted((runner.GENERATED / stem).glob("*.txt")))
+                pytest.fail(f"a command of {page.name} failed:\n{printed[-3000:]}")
+            done[stem] = runner.GENERATED
+        return done[stem]
+
+    return run
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tutorial pages first among the single tests: xdist (--dist loadgroup) hands out
+    the groups first, largest first, then single tests in this order, so that a page's run
+    (minutes: an allocation, a dynamic clearance run) is not the last thing a worker
+    starts while the other waits."""
+    items.sort(key=lambda item: 0 if item.path.name == "test_tutorials.py" else 1)
+
+
 # ----------------------------------------------------------------------------- timing log
 # RZEPPA_TEST_TIMES=1 (.ci/run sets it): a line per finished test as it finishes (on xdist's
 # controller: the workers' reports), with the run's elapsed time, the worker and the test's
 # setup + call + teardown time, so that a run cut off by CI's limit still says where its time
-# went (pytest's --durations prints only at the end).
-_TIMES = {"t0": None, "config": None, "parts": {}}
+# went (pytest's --durations prints only at the end).  Each line also says how much of that
+# was XLA compiling (JAX's backend-compile events in the worker: seconds and programs) and how
+# many programs came from the compilation cache instead, so that a slow test says whether to
+# cut its compiles or its runs.
+_TIMES = {"t0": None, "config": None, "parts": {}, "compile": [0.0, 0, 0]}
+
+
+def _on_duration(event, duration, **_):
+    if event == "/jax/core/compile/backend_compile_duration":
+        _TIMES["compile"][0] += duration
+        _TIMES["compile"][1] += 1
+
+
+def _on_event(event, **_):
+    if event == "/jax/compilation_cache/cache_hits":
+        _TIMES["compile"][2] += 1
 
 
 def pytest_configure(config):
     import time
 
     _TIMES["t0"], _TIMES["config"] = time.monotonic(), config
+    if os.environ.get("RZEPPA_TEST_TIMES"):
+        jax.monitoring.register_event_duration_secs_listener(_on_duration)
+        jax.monitoring.register_event_listener(_on_event)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item):
+    """The test's compile figures onto its teardown report (xdist sends them to the
+    controller), counted from zero for the next test."""
+    if os.environ.get("RZEPPA_TEST_TIMES"):
+        item.user_properties.append(("compile", tuple(_TIMES["compile"])))
+        _TIMES["compile"] = [0.0, 0, 0]
 
 
 def pytest_runtest_logreport(report):
@@ -262,8 +346,11 @@ def pytest_runtest_logreport(report):
         return
     worker = getattr(getattr(getattr(report, "node", None), "gateway", None), "id", "-")
     reporter = _TIMES["config"].pluginmanager.get_plugin("terminalreporter")
+    comp = dict(report.user_properties).get("compile")
+    comp = "" if comp is None else (f" (compile {comp[0]:.0f} s, {comp[1]} programs, "
+                                    f"{comp[2]} cached)")
     line = (f"ci-time {time.monotonic() - _TIMES['t0']:6.0f} s {worker} "
-            f"{parts.pop(report.nodeid):6.1f} s {report.nodeid}")
+            f"{parts.pop(report.nodeid):6.1f} s {report.nodeid}{comp}")
     if reporter is not None:
         reporter.ensure_newline()
         reporter.write_line(line)

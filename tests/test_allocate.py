@@ -287,13 +287,13 @@ def test_cli_allocate_rejects_bad_input(tmp_path):
 
 
 @pytest.mark.xdist_group("allocation")
-@pytest.mark.slow  # stage 2: two processes compile the allocation's program (7 min, 2026-12-20)
+@pytest.mark.slow  # stage 2: two processes compile the allocation's program (11 min, 2026-12-21)
 def test_two_processes_allocate_what_one_process_allocates(tmp_path):
     """Issue 22: `rzeppa allocate` as two cooperating processes (jax.distributed, Gloo over
     localhost; each evaluates half of every chunk) ends where one process ends: the same
     iterations, tolerances, cost and fresh check.  Bound 1e-9 relative: each sample's value
     and gradient agree to ~1e-13 (each process's batch holds half the samples, so vectorised
-    loops may round differently in the last bits; the Monte Carlo test measures it), and six
+    loops may round differently in the last bits; the Monte Carlo test measures it), and three
     Adam steps, smooth in their inputs away from a change of the percentile's order
     statistic, carry that over with a gain of the problem's conditioning (cost curvatures
     within ~1e3 of each other), not more; process 0 alone writes the files."""
@@ -302,8 +302,11 @@ def test_two_processes_allocate_what_one_process_allocates(tmp_path):
     import socket
     import subprocess
 
+    # three Adam steps and 16 fresh joints (the example study's test's sizes): the claim is
+    # that the two runs agree step for step, which three steps test as six did, at half the
+    # model evaluations of the three runs (CI's time)
     args = ["allocate", "--target", "0.1", "--percentile", "80", "--beta", "15", "--samples",
-            "16", "--confidence", "0.9", "--verify-samples", "64", "--max-iter", "6",
+            "16", "--confidence", "0.9", "--verify-samples", "16", "--max-iter", "3",
             "--quiet", "--no-report"]
     assert main(args + ["--out", str(tmp_path / "one")]) == 0  # one process, in-process
     with socket.socket() as s:

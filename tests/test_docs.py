@@ -1,8 +1,8 @@
 """The documentation (README.md, docs/, mkdocs.yml) against the code, without building the
-site or running the tutorials (``.ci/run`` does both: ``docs/tutorials/run.py`` then
-``mkdocs build --strict``): the README's length and quick start, every tutorial command a
-command line the CLI accepts, every file a page names present, and the configuration page
-generated from the loader's table."""
+site or running the tutorials (``.ci/run`` does both: the tutorials in the suite's second
+stage, tests/test_tutorials.py, then ``mkdocs build --strict``): the README's length and
+quick start, every tutorial command a command line the CLI accepts, every file a page names
+present, and the configuration page generated from the loader's table."""
 
 from __future__ import annotations
 
@@ -111,14 +111,3 @@ def test_the_tutorial_runner_fails_when_a_command_fails(tmp_path, monkeypatch):
     assert RUNNER.run_page(page) is False
     text = (tmp_path / "generated" / "broken" / "1.txt").read_text()
     assert text.startswith("$ rzeppa simulate --beta 99") and "articulation_deg = 99" in text
-
-
-@pytest.mark.parametrize("n", [1, 2, 3])
-def test_tutorial_shards_run_every_page_once(n):
-    """``run.py --shard K/N`` (.ci/run runs two side by side): the N shards are disjoint and
-    together every page, so no tutorial goes unrun in CI."""
-    pages = RUNNER.pages()
-    shards = [RUNNER.shard(pages, k, n) for k in range(1, n + 1)]
-    assert sorted(p for s in shards for p in s) == sorted(pages)
-    assert all(s for s in shards[:len(pages)])  # no shard left empty while pages remain
-    assert RUNNER.main(["--shard", f"{n + 1}/{n}"]) == 2  # refused, before any page runs

@@ -373,7 +373,7 @@ def test_no_sample_of_an_inclination_population_is_lost():
     assert np.all(np.isfinite(res.samples["peak_to_peak"]))
 
 
-@pytest.mark.slow  # ~4 min: three `rzeppa montecarlo` processes (one compiles, two load it)
+@pytest.mark.slow  # ~4 min: three `rzeppa montecarlo` processes (each loads the batch program)
 def test_killed_montecarlo_resumes_to_a_fresh_runs_numbers(tmp_path):
     """Issue 20: `rzeppa montecarlo` SIGKILLed midway (not stopped cleanly) and run again with
     --resume gives, bit for bit, the numbers of an uninterrupted run from scratch in another
@@ -382,8 +382,11 @@ def test_killed_montecarlo_resumes_to_a_fresh_runs_numbers(tmp_path):
     env = dict(os.environ, RZEPPA_CACHE_DIR=os.environ.get(
         "RZEPPA_TEST_CACHE", os.path.join(__import__("tempfile").gettempdir(),
                                           "rzeppa_jax_test_cache")))
+    # 24 chunks of CHUNK, the batch program the other tests compiled (each process loads it
+    # from the shared compilation cache instead of compiling a shape of its own)
     base = [sys.executable, "-m", "rzeppa_jax", "montecarlo", "--method", "quasistatic",
-            "--n", "192", "--chunk-size", "8", "--seed", "3", "--quiet", "--no-report"]
+            "--n", str(24 * CHUNK), "--chunk-size", str(CHUNK), "--seed", "3", "--quiet",
+            "--no-report"]
     fresh = subprocess.run(base + ["--out", str(tmp_path / "a")], env=env, capture_output=True,
                            text=True, timeout=900)
     assert fresh.returncode == 0, fresh.stderr[-3000:]
@@ -445,8 +448,6 @@ def test_linear_check_matches_finite_differences(tmp_path):
     by central differences of the solve itself (h = 1e-7 m, 1/3000 of the tolerance:
     truncation ~(h / 0.3 mm)^2 ~ 1e-7, the solve's round-off ~1e-12 / (2 h G) ~ 1e-6; bound
     1e-4), through the command line."""
-    from rzeppa_jax.quasistatic import irregularity
-
     out = tmp_path / "lin"
     assert cli.main(["montecarlo", "--config", str(_one_type_config(tmp_path)), "--method",
                      "quasistatic", "--n", "8", "--chunk-size", str(CHUNK), "--seed", str(SEED),
@@ -457,7 +458,13 @@ def test_linear_check_matches_finite_differences(tmp_path):
     assert list(lin["share_of_mean"]) == ["inner_groove_radius_mm"]
     assert abs(lin["share_of_mean"]["inner_groove_radius_mm"] - 1) < 1e-14
     params, h, t = rz.JointParams(), 1e-7, 0.3 * rz.MM
-    trace = jax.jit(lambda e: irregularity(params, e, BETA)[0][:-1])
+
+    def trace(errors):
+        """the irregularity trace of one joint on the quasi-static path: the same sweep
+        (``quasistatic._sweep``) as the Jacobian's, through ``rz.simulate``'s program (the
+        default suite compiled it: loaded from the compilation cache, not compiled again)"""
+        return rz.simulate(params, errors, BETA, rz.QuasiStaticSettings()).irregularity[:-1]
+
     total = 0.0
     for j in range(6):
         step = np.zeros(6)

@@ -190,7 +190,8 @@ def test_implicit_gradient_of_other_metrics_matches_finite_differences(qs_evalua
 @pytest.mark.slow
 @pytest.mark.parametrize("case, scale", [("groove_radius", 1.0), ("groove_inclination", 0.1)])
 @pytest.mark.xdist_group("sensitivity")  # shares the one reverse-mode program
-def test_implicit_gradient_matches_dynamic_gradient(params, qs_gradient, case, scale):
+def test_implicit_gradient_matches_dynamic_gradient(params, qs_gradient, dyn_gradient, case,
+                                                   scale):
     """The same gradient of the RMS irregularity through the time integration (reverse mode
     through diffeqsolve) within 2 % (norm of the difference over the norm; measured 1.1e-3 and
     4.2e-4; of the mean square, before the allocation's program replaced the test's own,
@@ -207,13 +208,11 @@ def test_implicit_gradient_matches_dynamic_gradient(params, qs_gradient, case, s
     errors = jax.tree.map(lambda x: scale * x, rz.PAPER_CASES[case]())
     res = rz.simulate(params, errors, 15 * rz.DEG, rz.QuasiStaticSettings())
     assert float(jnp.min(res.obs.ball_groove_force)) > 2.0
-    from rzeppa_jax import sensitivity as sz  # the reverse-mode program, metric RMS as here
-
     # the dynamic gradient first: this group's worker compiles its program (minutes) while
     # the allocation group's worker compiles the quasi-static one, which this worker then
     # loads from the shared compilation cache instead of compiling it at the same time
     # (measured on a cold run: 799 s for the first of these two tests, both compiled here)
-    g_d = flat(sz.value_and_grad(params, errors, 15 * rz.DEG, sz.Metric("rms")).errors)
+    g_d = flat(dyn_gradient(case, scale).errors)  # the reverse-mode program, metric RMS
     g_s = qs_gradient(flat(errors))[1][0]
     rel = np.linalg.norm(g_s - g_d) / np.linalg.norm(g_d)
     print(f"\n{case} x {scale}: |g_qs - g_dyn| / |g_dyn| = {rel:.2e}")

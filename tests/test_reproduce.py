@@ -4,7 +4,6 @@ the physics tests share, and `rzeppa reproduce --quick` end to end."""
 import json
 import math
 import struct
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,15 +109,13 @@ def test_reproduce_rejects_solver_with_quasistatic(tmp_path, capsys):
 
 
 @pytest.fixture(scope="session")
-def quick_study(tmp_path_factory, qs_runs):
+def quick_study(tutorial, qs_runs):
+    """The paper-study tutorial's run, `rzeppa reproduce --quick --config
+    examples/paper_flatness.toml` (tests/test_tutorials.py: the site shows this very run, so
+    CI runs the study once): from the example study (issue 8), its [joint] and [solver]
+    apply, its [errors] and angle do not (the study is the paper's cases at its angles)."""
     qs_runs("ideal", 15.0)  # the quasi-static program, compiled once for the session
-    out = tmp_path_factory.mktemp("reproduce")
-    # from the example study (issue 8): its [joint] and [solver] apply, its [errors] and
-    # angle do not (the study is the paper's cases at its angles)
-    example = Path(__file__).resolve().parent.parent / "examples" / "paper_flatness.toml"
-    assert cli.main(["reproduce", "--quick", "--config", str(example), "--out", str(out),
-                     "--quiet"]) == 0
-    return out
+    return tutorial("paper-study") / "results" / "paper-study"
 
 
 def _png_size(path):
@@ -127,7 +124,7 @@ def _png_size(path):
     return struct.unpack(">II", head[16:24])
 
 
-@pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
+@pytest.mark.xdist_group("clearance")  # the clearance program, compiled once (test_clearance.py)
 @pytest.mark.slow  # stage 2: `reproduce --quick` with both contact models (~4 min cold)
 def test_reproduce_report_opens_with_every_figure(quick_study, open_report):
     """Issue 21 for the paper's study: every figure the study wrote, embedded as SVG and
@@ -141,7 +138,7 @@ def test_reproduce_report_opens_with_every_figure(quick_study, open_report):
     assert html.count('src="data:image/svg+xml;base64,') == len(pngs)
 
 
-@pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
+@pytest.mark.xdist_group("clearance")  # the clearance program, compiled once (test_clearance.py)
 @pytest.mark.slow  # stage 2: uses the `reproduce --quick` run
 def test_reproduce_quick_writes_every_file(quick_study):
     data = json.loads((quick_study / "results.json").read_text())
@@ -164,7 +161,7 @@ def test_reproduce_quick_writes_every_file(quick_study):
     assert "Discussion (generated from the numbers)" in md
 
 
-@pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
+@pytest.mark.xdist_group("clearance")  # the clearance program, compiled once (test_clearance.py)
 @pytest.mark.slow  # stage 2: uses the `reproduce --quick` run
 def test_paper_flatness_pattern_decomposed_obeys_the_gcd_rule(quick_study):
     """Each circumferential part of the paper's pattern alone, at its full size (0.04-0.11 mm),
@@ -184,7 +181,7 @@ def test_paper_flatness_pattern_decomposed_obeys_the_gcd_rule(quick_study):
     assert np.argmax(a1[1:]) == 0
 
 
-@pytest.mark.xdist_group("clearance")  # the clearance program: compiled once, with tests/test_clearance.py
+@pytest.mark.xdist_group("clearance")  # the clearance program, compiled once (test_clearance.py)
 @pytest.mark.slow  # stage 2: uses the `reproduce --quick` run
 def test_reproduce_compares_the_contact_models(quick_study):
     """Issue 9: the paper's cases at 5/10/15 deg with both contact models side by side (the

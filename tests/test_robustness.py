@@ -53,15 +53,15 @@ def test_vector_field_jacobian_finite_where_springs_cross_zero(case):
 
 @pytest.mark.xdist_group("sensitivity")  # shares the one reverse-mode program
 @pytest.mark.slow  # stage 2: the dynamic reverse-mode program (~7 min cold, measured)
-def test_gradient_through_simulation_is_finite(params, qs_runs, dyn_metric):
+def test_gradient_through_simulation_is_finite(params, qs_runs, dyn_gradient):
     """d(irregularity metric)/d(errors) through diffeqsolve: finite at the ideal joint (where
     deflection rates of the unloaded start cross zero) and for the paper's inclination error,
     under which ball-ball forces fall to a few newtons (a ball almost fully unloads, measured
     ~2 N against 188 N nominal).  The shared constant-step Tsit5 program (one compile for
     every reverse-mode test); the model functions differentiated are the same for every
     solver."""
-    for errors in (rz.Errors(), rz.paper_groove_inclination()):
-        s = dyn_metric(errors)  # raises SimulationError if the solve failed
+    for case in ("ideal", "groove_inclination"):
+        s = dyn_gradient(case)  # raises SimulationError if the solve failed
         assert np.isfinite(float(s.value))
         leaves = [np.asarray(x) for x in jax.tree.leaves((s.errors, s.design))]
         assert all(np.all(np.isfinite(x)) for x in leaves)

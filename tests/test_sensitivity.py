@@ -26,10 +26,10 @@ UNITS = np.concatenate([np.full(18, rz.MM), np.full(12, rz.DEG)])
 
 
 @pytest.fixture(scope="module")
-def base(params):
-    """The RMS irregularity and its gradient at the paper's three error states."""
-    m = sz.Metric("rms")
-    return {c: sz.value_and_grad(params, rz.PAPER_CASES[c](), BETA, m) for c in CASES}
+def base(dyn_gradient):
+    """The RMS irregularity and its gradient at the paper's three error states (15 deg,
+    BETA; each run once per worker, tests/conftest.py)."""
+    return {c: dyn_gradient(c) for c in CASES}
 
 
 # Round-off noise of one evaluation of the RMS (experiments/forward_noise.py, second
@@ -260,18 +260,19 @@ def test_metric_selection_and_bad_input(params):
 
 
 @pytest.mark.slow  # stage 2: the CLI's reverse-mode program (~1.4 min cold)
-def test_sensitivity_cli_writes_tables_consistent_with_the_library(tmp_path, params, base,
+def test_sensitivity_cli_writes_tables_consistent_with_the_library(tutorial, params, base,
                                                                   open_report):
     """`rzeppa sensitivity`: every promised file, the perturbed-state gradient equal to the
     library call's (same program, 1e-12), the ideal-joint table in % per mm / per deg, and
-    no silent overwrite."""
+    no silent overwrite.  The run is the which-tolerance tutorial's (tests/test_tutorials.py:
+    the site shows this very run, so CI runs it once): `rzeppa sensitivity --config
+    examples/paper_flatness.toml`, the paper's flatness case at 15 deg from the example
+    study (issue 8)."""
     from rzeppa_jax import cli
 
-    out = tmp_path / "sens"
-    # the paper's flatness case at 15 deg, from the example study (issue 8)
+    out = tutorial("which-tolerance") / "results" / "sensitivity"
     example = Path(__file__).resolve().parent.parent / "examples" / "paper_flatness.toml"
     argv = ["sensitivity", "--config", str(example), "--out", str(out), "--quiet"]
-    assert cli.main(argv) == 0
     tab = json.loads((out / "sensitivity.json").read_text())
     g = tab["perturbed"]["gradient"]["cage_flatness"]
     assert g["unit"] == "% per mm"

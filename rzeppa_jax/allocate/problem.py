@@ -234,7 +234,9 @@ class SampleEvaluator:
         metric at explicit flat error vectors (n, 30) [m, rad]."""
         flat_errors = np.asarray(flat_errors, np.float64)
         n = flat_errors.shape[0]
-        chunk = min(self.chunk, int(math.ceil(n / self.n_devices) * self.n_devices))
+        # always whole chunks, even for fewer samples (padded): one program, one compile,
+        # serves every call (a batch of 1 was another program, ~3 min of compile on CI)
+        chunk = self.chunk
         n_pad = int(math.ceil(n / chunk) * chunk)
         e_p = np.concatenate([flat_errors, np.repeat(flat_errors[:1], n_pad - n, axis=0)])
         b, w = jax.device_put((jnp.asarray(beta, jnp.float64),
