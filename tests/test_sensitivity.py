@@ -171,7 +171,7 @@ def test_other_metrics_gradients_match_central_differences(params, perturbed, me
     assert not bad.any(), [(sz.entry_names()[i], fd[i], g[i]) for i in np.flatnonzero(bad)]
 
 
-@pytest.mark.slow  # stage 2: a second reverse-mode program (~1.5 min cold)
+@pytest.mark.slow  # stage 2: a forward program vmapped over the design (~3 min cold)
 def test_design_gradient_matches_central_differences(params, base):
     """d RMS / d (groove inclination gamma, pressure angle alpha, articulation beta) at the
     paper's flatness state against central differences, 1e-3 relative.  h = 1e-6 rad:
@@ -181,24 +181,33 @@ def test_design_gradient_matches_central_differences(params, base):
     and below 1e-6 the noise of f (~1e-14) over 2h takes over (the pressure-angle derivative
     is the smallest, 4e-4 per rad)."""
     import equinox as eqx
+    import jax
 
     errors = rz.PAPER_CASES["flatness"]()
     g = base["flatness"].design
     h = 1e-6
     m = sz.Metric("rms")
+    spr = sz.GRADIENT_SETTINGS.samples_per_revolution
 
-    def f(p, beta):
-        return float(sz.value_and_grad(p, errors, beta, m).value)
+    def metric(p, beta):  # the function the gradient program differentiates, forward only
+        res = sz._simulate_program(p, errors, beta, sz.GRADIENT_SETTINGS)
+        return sz.metric_vector(res.irregularity[-spr - 1:], spr, m.width) @ m.weights()
 
     def with_(name, v):
         return eqx.tree_at(lambda p: getattr(p, name), params, jnp.asarray(v))
 
-    for name in ("groove_inclination", "pressure_angle"):
-        v = float(getattr(params, name))
-        fd = (f(with_(name, v + h), BETA) - f(with_(name, v - h), BETA)) / (2 * h)
-        assert abs(fd - float(getattr(g, name))) < 1e-3 * abs(fd), (name, fd, getattr(g, name))
-    fd = (f(params, BETA + h) - f(params, BETA - h)) / (2 * h)
-    assert abs(fd - float(g.beta)) < 1e-3 * abs(fd), ("beta", fd, g.beta)
+    # the six perturbed joints (+-h in gamma, alpha, beta) in one vmapped forward program:
+    # constant steps run in lockstep, so the batch costs about one run, not six reverse passes
+    names = ("groove_inclination", "pressure_angle")
+    points = [(with_(n, float(getattr(params, n)) + s * h), BETA) for n in names for s in (1, -1)]
+    points += [(params, BETA + s * h) for s in (1, -1)]
+    batch = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v, jnp.float64) for v in x]),
+                         *points)
+    f = np.asarray(jax.jit(jax.vmap(metric))(*batch)).reshape(3, 2)
+    fd = (f[:, 0] - f[:, 1]) / (2 * h)
+    for name, d in zip(names + ("beta",), fd):
+        want = float(getattr(g, name))
+        assert abs(d - want) < 1e-3 * abs(d), (name, d, want)
 
 
 @pytest.mark.slow  # stage 2: its own reverse-mode program (~1.2 min cold)
