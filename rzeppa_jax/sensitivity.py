@@ -252,6 +252,7 @@ __all__ = [
     "metric_vector",
     "batched_metric",
     "batched_metric_vector",
+    "forward_metric_vector",
     "component_jacobian",
     "entry_names",
     "per_unit",
@@ -273,11 +274,15 @@ def batched_metric_vector(params: JointParams, beta, width: float = Metric().wid
     """Every metric at once, (n, N_METRICS) rows of ``metric_vector`` for flat error vectors
     (n, 30): one forward program serves every metric's finite differences, as one gradient
     program serves every metric (a metric's value is its ``weights()`` times a row)."""
+    return jax.jit(jax.vmap(lambda x: forward_metric_vector(params, x, beta, width)))
+
+
+def forward_metric_vector(params: JointParams, x, beta, width: float = Metric().width):
+    """Every metric (a ``metric_vector`` row) of the constant-step simulation that
+    ``value_and_grad`` differentiates, at flat errors x (30,) [m, rad], forward only; pure,
+    so that it can be vmapped over the errors (``batched_metric_vector``) or over the
+    design (params, beta) for finite differences."""
     settings = GRADIENT_SETTINGS
     spr = settings.samples_per_revolution
-
-    def one(x):
-        res = _simulate_program(params, _unflatten(x), beta, settings)
-        return metric_vector(res.irregularity[-spr - 1:], spr, width)
-
-    return jax.jit(jax.vmap(one))
+    res = _simulate_program(params, _unflatten(x), beta, settings)
+    return metric_vector(res.irregularity[-spr - 1:], spr, width)

@@ -187,11 +187,10 @@ def test_design_gradient_matches_central_differences(params, base):
     g = base["flatness"].design
     h = 1e-6
     m = sz.Metric("rms")
-    spr = sz.GRADIENT_SETTINGS.samples_per_revolution
+    x = sz._flatten(errors)
 
     def metric(p, beta):  # the function the gradient program differentiates, forward only
-        res = sz._simulate_program(p, errors, beta, sz.GRADIENT_SETTINGS)
-        return sz.metric_vector(res.irregularity[-spr - 1:], spr, m.width) @ m.weights()
+        return sz.forward_metric_vector(p, x, beta, m.width) @ m.weights()
 
     def with_(name, v):
         return eqx.tree_at(lambda p: getattr(p, name), params, jnp.asarray(v))
