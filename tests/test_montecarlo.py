@@ -356,16 +356,22 @@ def test_a_forced_failure_is_flagged_and_counted(spec, params):
     assert s["statistics"] is None
 
 
-@pytest.mark.slow  # 400 joints and the fallback's compilation (5-10 min): CI's second stage
+# slow: 400 joints.  Measured alone here, one process, 2026-12-21: 602 s in chunks of 100
+# (with the fallback's compile), then 173 s in the default chunks of 16 (with the chunk's
+# compile; the fallback's program then in memory).  A chunk runs in lockstep with its slowest
+# lane, and a larger chunk holds more halved steps; CI's stage 2 had taken 647 s in chunks
+# of 100.
+@pytest.mark.slow
 def test_no_sample_of_an_inclination_population_is_lost():
-    """Every groove of both rings U[-0.5, 0.5] deg at 15 deg, 400 joints in chunks of 100 (the
-    population in which 10 samples failed and were dropped before the fallback existed): every
-    sample converges, the ones that failed their first solve through the fallback, so the
-    statistics hold all 400 (n_failed = 0 is the claim; n_retried > 0 shows the fallback was
-    exercised, and each retried value is finite and within the population's range)."""
+    """Every groove of both rings U[-0.5, 0.5] deg at 15 deg, 400 joints in the default chunks
+    (the population in which 10 samples failed and were dropped before the fallback existed):
+    every sample converges, the ones that failed their first solve through the fallback, so
+    the statistics hold all 400 (n_failed = 0 is the claim; n_retried > 0 shows the fallback
+    was exercised, and each retried value is finite and within the population's range).  The
+    chunk size does not choose the joints (sample i is fold_in(key, i) in any chunking)."""
     spec = mc.ToleranceSpec.from_engineering(inner_groove_inclination_deg=0.5,
                                              outer_groove_inclination_deg=0.5)
-    res = mc.monte_carlo(spec, 400, 0, BETA, chunk_size=100)
+    res = mc.monte_carlo(spec, 400, 0, BETA)
     s = res.summary
     assert s["n_failed"] == 0 and res.ok.all()
     assert s["n_retried"] >= 1
