@@ -39,7 +39,7 @@ def timings(settings, params, beta, flat, weights, repeats):
     runs = []
     for _ in range(repeats + 1):
         t = time.perf_counter()
-        y, g, ok = jax.block_until_ready(compiled(params, beta, settings, flat, weights))
+        y, g, ok, _ = jax.block_until_ready(compiled(params, beta, settings, flat, weights))
         runs.append(time.perf_counter() - t)
     return (t1 - t0, t2 - t1, statistics.median(runs[1:]), np.asarray(y), np.asarray(g),
             np.asarray(ok))
@@ -86,8 +86,8 @@ def main():
     ep, em = e.copy(), e.copy()
     ep[:, i] += h
     em[:, i] -= h
-    yp_, _, _ = problem._batch_value_and_grad(params, beta, settings, jnp.asarray(ep), weights)
-    ym_, _, _ = problem._batch_value_and_grad(params, beta, settings, jnp.asarray(em), weights)
+    yp_, *_ = problem._batch_value_and_grad(params, beta, settings, jnp.asarray(ep), weights)
+    ym_, *_ = problem._batch_value_and_grad(params, beta, settings, jnp.asarray(em), weights)
     fd = (np.asarray(yp_)[0] - np.asarray(ym_)[0]) / (2 * h)
     print(f"entry {i} of joint 0: gradient {g0[0, i]:.6e}, central difference {fd:.6e} "
           f"(h = {h:.1e})")

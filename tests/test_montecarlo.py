@@ -388,10 +388,12 @@ def test_killed_montecarlo_resumes_to_a_fresh_runs_numbers(tmp_path):
     env = dict(os.environ, RZEPPA_CACHE_DIR=os.environ.get(
         "RZEPPA_TEST_CACHE", os.path.join(__import__("tempfile").gettempdir(),
                                           "rzeppa_jax_test_cache")))
-    # 24 chunks of CHUNK, the batch program the other tests compiled (each process loads it
-    # from the shared compilation cache instead of compiling a shape of its own)
+    # 12 chunks of CHUNK, the batch program the other tests compiled (each process loads it
+    # from the shared compilation cache instead of compiling a shape of its own); the kill
+    # lands once 3 are written (polled every 50 ms; a chunk takes ~1 s), so 12 leave it
+    # midway as 24 did, at half the joints (CI's time)
     base = [sys.executable, "-m", "rzeppa_jax", "montecarlo", "--method", "quasistatic",
-            "--n", str(24 * CHUNK), "--chunk-size", str(CHUNK), "--seed", "3", "--quiet",
+            "--n", str(12 * CHUNK), "--chunk-size", str(CHUNK), "--seed", "3", "--quiet",
             "--no-report"]
     fresh = subprocess.run(base + ["--out", str(tmp_path / "a")], env=env, capture_output=True,
                            text=True, timeout=900)
@@ -401,7 +403,7 @@ def test_killed_montecarlo_resumes_to_a_fresh_runs_numbers(tmp_path):
     proc = subprocess.Popen(base + ["--out", str(out)], env=env, stderr=subprocess.DEVNULL)
     kill_when(proc, lambda: len(list(chunks.glob("chunk_*.npz"))) >= 3, timeout=900, poll=0.05)
     done = sorted(chunks.glob("chunk_*.npz"))
-    assert 3 <= len(done) < 24, len(done)  # killed midway, not after the end
+    assert 3 <= len(done) < 12, len(done)  # killed midway, not after the end
     for f in done:
         with np.load(f) as z:  # whole: a kill during a write leaves only a .part
             assert len(z.files) > 0

@@ -102,12 +102,13 @@ def qs_evaluator(params):
 
     evaluators = {}
 
-    def f(flat, metric="rms"):
+    def f(flat, metric="rms", with_metrics=False):
         if metric not in evaluators:
             evaluators[metric] = al.SampleEvaluator(params, rz.QuasiStaticSettings(), metric)
-        y, g, ok = evaluators[metric].at_errors(np.atleast_2d(flat), 15 * rz.DEG)
+        y, g, ok, *m = evaluators[metric].at_errors(np.atleast_2d(flat), 15 * rz.DEG,
+                                                    with_metrics=with_metrics)
         assert ok.all()
-        return y, g
+        return (y, g, *m)
 
     return f
 
@@ -124,26 +125,51 @@ def qs_gradient(qs_evaluator):
 H = 2e-9  # the central-difference step [m or rad] (see the test below)
 
 
-def _fd_check(evaluate, case, metric):
+@pytest.fixture(scope="module")
+def fd_batch(qs_evaluator):
+    """``fd_batch(case)``: the paper's ``case`` x0 and x0 +- H, +- H/2 on each entry (121
+    joints), each joint's every allocation metric (121, 4), and the RMS gradient at x0, from
+    one run of the allocation's program per case: the three flatness checks (RMS, order 2,
+    peak-to-peak) read their values from the same solves (CI's time: two 121-joint runs
+    fewer)."""
+    from rzeppa_jax.allocate.problem import ALLOC_METRICS
+
+    done = {}
+
+    def get(case):
+        if case not in done:
+            x0 = flat(rz.PAPER_CASES[case]())
+            steps = np.concatenate([np.eye(30) * hh * sign for hh in (H, H / 2)
+                                    for sign in (1, -1)])
+            _, g, m = qs_evaluator(np.concatenate([x0[None], x0 + steps]), "rms", True)
+            done[case] = (x0, dict(zip(ALLOC_METRICS, m.T)), g[0])
+        return done[case]
+
+    return get
+
+
+def _fd_check(evaluate, batch, case, metric):
     """(y, g, fd, floor): the metric, its implicit gradient at the paper's ``case``, central
     differences at H and H/2 combined by Richardson extrapolation, and the differences'
     noise floor: f converges to ~1e-13 of itself, not to round-off (the kN spring forces
     cancel in the equilibrium residual to ~1e-13; the deviations of a run at H/4 put f's
     noise at 3-4e-14), and the extrapolation carries (4/3) sqrt(2) / (2 (H/2)) + ... ~ 2 / H
-    of it."""
-    x0 = flat(rz.PAPER_CASES[case]())
+    of it.  The values from ``fd_batch``; a metric other than the RMS gets its gradient at
+    x0 from a run of its own (one chunk)."""
     hs = np.array([H, H / 2])
-    steps = np.concatenate([np.eye(30) * hh * sign for hh in hs for sign in (1, -1)])
-    y, g = evaluate(np.concatenate([x0[None], x0 + steps]), metric)
+    x0, values, g = batch(case)
+    y = values[metric]
+    if metric != "rms":
+        g = evaluate(x0[None], metric)[1][0]
     f = y[1:].reshape(2, 2, 30)
     central = (f[:, 0] - f[:, 1]) / (2 * hs)[:, None]
-    return y[0], g[0], (4 * central[1] - central[0]) / 3, 2 * 1e-13 * abs(y[0]) / H
+    return y[0], g, (4 * central[1] - central[0]) / 3, 2 * 1e-13 * abs(y[0]) / H
 
 
 @pytest.mark.parametrize("case", ERROR_CASES)
 @pytest.mark.xdist_group("allocation")  # the allocation's program: one worker, one compile
 @pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~1.5 min cold)
-def test_implicit_gradient_matches_finite_differences(qs_evaluator, case):
+def test_implicit_gradient_matches_finite_differences(qs_evaluator, fd_batch, case):
     """d(RMS irregularity)/d(each of the 30 errors) by implicit differentiation against
     finite differences, each entry against its own size (issue 20: not the largest entry's,
     which let the small entries, down to 1e-4 of the largest, go unchecked): within 1e-4 of
@@ -156,7 +182,7 @@ def test_implicit_gradient_matches_finite_differences(qs_evaluator, case):
     h/2, h = 2e-9 (m or rad), combined by Richardson extrapolation.  Measured: every entry
     within 3.8e-5 of itself (flatness; 4.0e-5 inclination, 1.7e-6 radius).  The 120
     perturbed values and the gradient come from one batched program."""
-    _assert_entries(*_fd_check(qs_evaluator, case, "rms"), case)
+    _assert_entries(*_fd_check(qs_evaluator, fd_batch, case, "rms"), case)
 
 
 def _assert_entries(y, g, fd, floor, label):
@@ -176,12 +202,13 @@ def _assert_entries(y, g, fd, floor, label):
 @pytest.mark.parametrize("metric", ["order_2", "peak_to_peak"])
 @pytest.mark.xdist_group("allocation")
 @pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~1.5 min cold)
-def test_implicit_gradient_of_other_metrics_matches_finite_differences(qs_evaluator, metric):
+def test_implicit_gradient_of_other_metrics_matches_finite_differences(qs_evaluator, fd_batch,
+                                                                       metric):
     """Issue 20: not only the RMS: the order-2 amplitude and the (sampled) peak-to-peak the
     allocation constrains, under the paper's flatness error, by the same test and bound (the
     peak-to-peak is differentiable where its two extreme samples do not change within the
     step, 2e-9 m against the ~50 nm on which this state's solution changes)."""
-    _assert_entries(*_fd_check(qs_evaluator, "flatness", metric), metric)
+    _assert_entries(*_fd_check(qs_evaluator, fd_batch, "flatness", metric), metric)
 
 
 # slow: ~640 s in the default suite (the reverse-mode and implicit-gradient compiles it needs

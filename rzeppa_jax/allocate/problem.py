@@ -85,14 +85,22 @@ def metric_weights(metric: str) -> np.ndarray:
 def sample_metric(params, flat_errors, beta, settings, weights):
     """One sample's irregularity metric ``weights . metric_vector`` (dimensionless) on the
     solution path ``settings`` (its lean ``irregularity``), and ok."""
+    y, (ok, _) = _sample_metrics(params, flat_errors, beta, settings, weights)
+    return y, ok
+
+
+def _sample_metrics(params, flat_errors, beta, settings, weights):
+    """``sample_metric``'s (y, (ok, metric_vector))."""
     r, ok = settings.irregularity(make_model(params, errors_from_flat(flat_errors), beta))
-    y = jnp.asarray(weights) @ metric_vector(r, settings.samples_per_revolution)
-    return y, ok & jnp.all(jnp.isfinite(r))
+    m = metric_vector(r, settings.samples_per_revolution)
+    return jnp.asarray(weights) @ m, (ok & jnp.all(jnp.isfinite(r)), m)
 
 
 @eqx.filter_jit
 def _batch_value_and_grad(params, beta, settings, flat_errors, weights):
-    """Per-sample metric and its gradient w.r.t. the sample's 30 errors (n, 30) [m, rad].
+    """Per-sample metric and its gradient w.r.t. the sample's 30 errors (n, 30) [m, rad], ok,
+    and every allocation metric of each sample ((n, 4), ``metric_vector``: the values of the
+    other metrics from the same solves, for checks that need values only).
     On the quasi-static path the chunk is solved forward (``roots_batch``: the batched engine,
     or each joint's sweep where the contact model asks for the trust region along the
     continuation) and the gradient taken at its roots (``rates_at_roots``: no solver in the
@@ -111,20 +119,20 @@ def _batch_value_and_grad(params, beta, settings, flat_errors, weights):
 
         def metric_at_roots(e, zz, jj):
             r = settings.rates_at_roots(make_model(params, errors_from_flat(e), beta), zz, jj)
-            return jnp.asarray(weights) @ metric_vector(r, settings.samples_per_revolution), r
+            m = metric_vector(r, settings.samples_per_revolution)
+            return jnp.asarray(weights) @ m, (r, m)
 
         def one_at_roots(e, zz, jj):
-            (y, r), g = jax.value_and_grad(metric_at_roots, has_aux=True)(e, zz, jj)
-            return y, g, jnp.all(jnp.isfinite(r))
+            (y, (r, m)), g = jax.value_and_grad(metric_at_roots, has_aux=True)(e, zz, jj)
+            return y, g, jnp.all(jnp.isfinite(r)), m
 
-        y, g, finite = jax.vmap(one_at_roots)(flat_errors, z, jac)
-        return y, g, ok & finite
+        y, g, finite, m = jax.vmap(one_at_roots)(flat_errors, z, jac)
+        return y, g, ok & finite, m
 
     def one(e):
-        (y, ok), g = jax.value_and_grad(
-            lambda e: sample_metric(params, e, beta, settings, weights), has_aux=True
-        )(e)
-        return y, g, ok
+        (y, (ok, m)), g = jax.value_and_grad(
+            lambda e: _sample_metrics(params, e, beta, settings, weights), has_aux=True)(e)
+        return y, g, ok, m
 
     return jax.vmap(one)(flat_errors)
 
@@ -229,9 +237,11 @@ class SampleEvaluator:
         self.calls += 1
         return y, g * xi, ok  # d/dt = xi * d/d errors, for errors = t * xi
 
-    def at_errors(self, flat_errors, beta):
+    def at_errors(self, flat_errors, beta, with_metrics: bool = False):
         """values (n,), gradients w.r.t. the errors (n, 30) [per m or rad], ok (n,) of the
-        metric at explicit flat error vectors (n, 30) [m, rad]."""
+        metric at explicit flat error vectors (n, 30) [m, rad]; with ``with_metrics``, also
+        every allocation metric of each (n, 4) (``metric_vector``, ``ALLOC_METRICS`` order)
+        from the same solves."""
         flat_errors = np.asarray(flat_errors, np.float64)
         n = flat_errors.shape[0]
         # always whole chunks, even for fewer samples (padded): one program, one compile,
@@ -241,17 +251,19 @@ class SampleEvaluator:
         e_p = np.concatenate([flat_errors, np.repeat(flat_errors[:1], n_pad - n, axis=0)])
         b, w = jax.device_put((jnp.asarray(beta, jnp.float64),
                                jnp.asarray(metric_weights(self.metric))), self.replicated)
-        ys, gs, oks = [], [], []
+        ys, gs, oks, ms = [], [], [], []
         for i in range(0, n_pad, chunk):  # the padding (copies of the first) is dropped
             part = e_p[i:i + chunk]
             # each process builds only its own shard (the same numbers everywhere)
             e = jax.make_array_from_callback(part.shape, self.sharding, lambda s: part[s])
-            y, g, ok = _batch_value_and_grad(self.params, b, self.settings, e, w)
+            y, g, ok, m = _batch_value_and_grad(self.params, b, self.settings, e, w)
             ys.append(_to_host(y))
             gs.append(_to_host(g))
             oks.append(_to_host(ok))
-        return (np.concatenate(ys)[:n], np.concatenate(gs)[:n],
-                np.concatenate(oks)[:n].astype(bool))
+            ms.append(_to_host(m))
+        out = (np.concatenate(ys)[:n], np.concatenate(gs)[:n],
+               np.concatenate(oks)[:n].astype(bool))
+        return out + (np.concatenate(ms)[:n],) if with_metrics else out
 
 
 class PercentileConstraint:
