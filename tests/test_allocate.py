@@ -302,11 +302,13 @@ def test_two_processes_allocate_what_one_process_allocates(tmp_path):
     import socket
     import subprocess
 
-    # three Adam steps and 16 fresh joints (the example study's test's sizes): the claim is
-    # that the two runs agree step for step, which three steps test as six did, at half the
-    # model evaluations of the three runs (CI's time)
+    # three Adam steps, 12 samples and 12 fresh joints: the claim is that the two runs agree
+    # step for step, which three steps test as six did, at half the model evaluations of the
+    # three runs; 12 samples (3 chunks of 4, each split over the two processes) are the
+    # fewest above the 11 that bound P80 with 90 % confidence (samples_needed), where 16
+    # cost a chunk more per evaluation (CI's time)
     args = ["allocate", "--target", "0.1", "--percentile", "80", "--beta", "15", "--samples",
-            "16", "--confidence", "0.9", "--verify-samples", "16", "--max-iter", "3",
+            "12", "--confidence", "0.9", "--verify-samples", "12", "--max-iter", "3",
             "--quiet", "--no-report"]
     assert main(args + ["--out", str(tmp_path / "one")]) == 0  # one process, in-process
     with socket.socket() as s:

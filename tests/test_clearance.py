@@ -315,23 +315,28 @@ def test_implicit_gradient_matches_finite_differences():
     p = rz.JointParams(contact=ClearanceContact())
     ev = al.SampleEvaluator(p, rz.QuasiStaticSettings(), "rms")
 
-    def check(x0, h):
-        """gradient w.r.t. the six flatness entries, and Richardson-combined central
+    def check(x0, h, entries=range(6)):
+        """gradient w.r.t. the flatness ``entries``, and Richardson-combined central
         differences from h and h / 2, from one batch: x0, then +-h, +-h/2 on each entry."""
+        entries = list(entries)
         rows = [x0]
         for step in (h, h / 2):
             for sign in (1, -1):
-                for i in range(6):
+                for i in entries:
                     x = x0.copy()
                     x[i] += sign * step  # cage_flatness: the first six entries
                     rows.append(x)
         y, g, ok = ev.at_errors(np.stack(rows), 15 * rz.DEG)
         assert ok.all()
-        f = y[1:].reshape(2, 2, 6)
+        f = y[1:].reshape(2, 2, len(entries))
         central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
-        return g[0, :6], (4 * central[1] - central[0]) / 3
+        return g[0, entries], (4 * central[1] - central[0]) / 3
 
-    g, fd = check(np.zeros(30), 2e-9)
+    # the ideal joint is six-fold symmetric (each window's error is another's turned by
+    # 60 deg), so two windows stand for all six there: 9 joints (3 chunks), not 25 (7), of
+    # the clearance model's slowest program (CI's time); the lift-off state, where the
+    # windows differ, keeps all six
+    g, fd = check(np.zeros(30), 2e-9, entries=(0, 1))
     scale = np.max(np.abs(g))
     assert scale > 0
     assert np.max(np.abs(fd - g)) < 2e-5 * scale, np.abs(fd - g) / scale
