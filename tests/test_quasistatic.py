@@ -123,6 +123,7 @@ def qs_gradient(qs_evaluator):
 
 
 H = 2e-9  # the central-difference step [m or rad] (see the test below)
+HS = np.array([H, H / 2])  # the two steps the Richardson extrapolation combines
 
 
 @pytest.fixture(scope="module")
@@ -139,8 +140,7 @@ def fd_batch(qs_evaluator):
     def get(case):
         if case not in done:
             x0 = flat(rz.PAPER_CASES[case]())
-            steps = np.concatenate([np.eye(30) * hh * sign for hh in (H, H / 2)
-                                    for sign in (1, -1)])
+            steps = np.concatenate([np.eye(30) * hh * sign for hh in HS for sign in (1, -1)])
             _, g, m = qs_evaluator(np.concatenate([x0[None], x0 + steps]), "rms", True)
             done[case] = (x0, dict(zip(ALLOC_METRICS, m.T)), g[0])
         return done[case]
@@ -156,13 +156,12 @@ def _fd_check(evaluate, batch, case, metric):
     noise at 3-4e-14), and the extrapolation carries (4/3) sqrt(2) / (2 (H/2)) + ... ~ 2 / H
     of it.  The values from ``fd_batch``; a metric other than the RMS gets its gradient at
     x0 from a run of its own (one chunk)."""
-    hs = np.array([H, H / 2])
     x0, values, g = batch(case)
     y = values[metric]
     if metric != "rms":
         g = evaluate(x0[None], metric)[1][0]
     f = y[1:].reshape(2, 2, 30)
-    central = (f[:, 0] - f[:, 1]) / (2 * hs)[:, None]
+    central = (f[:, 0] - f[:, 1]) / (2 * HS)[:, None]
     return y[0], g, (4 * central[1] - central[0]) / 3, 2 * 1e-13 * abs(y[0]) / H
 
 
