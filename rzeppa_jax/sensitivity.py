@@ -252,6 +252,7 @@ __all__ = [
     "metric_vector",
     "batched_metric",
     "batched_metric_vector",
+    "design_metric_vector",
     "forward_metric_vector",
     "component_jacobian",
     "entry_names",
@@ -273,8 +274,27 @@ def batched_metric(params: JointParams, beta, metric: Metric | None = None):
 def batched_metric_vector(params: JointParams, beta, width: float = Metric().width):
     """Every metric at once, (n, N_METRICS) rows of ``metric_vector`` for flat error vectors
     (n, 30): one forward program serves every metric's finite differences, as one gradient
-    program serves every metric (a metric's value is its ``weights()`` times a row)."""
-    return jax.jit(jax.vmap(lambda x: forward_metric_vector(params, x, beta, width)))
+    program serves every metric (a metric's value is its ``weights()`` times a row).
+
+    The program is ``design_metric_vector``'s, with the design and the angle the same for
+    every member: a batch of n perturbed designs and one of n perturbed errors are then the
+    same compiled program (the batch shape and ``width`` fix it), not two."""
+    def rows(x):
+        x = jnp.asarray(x, jnp.float64)
+        n = x.shape[0]
+        spread = lambda v: jnp.broadcast_to(jnp.asarray(v), (n,) + jnp.shape(v))  # noqa: E731
+        return design_metric_vector(jax.tree.map(spread, params), x, spread(beta), width)
+
+    return rows
+
+
+@eqx.filter_jit
+def design_metric_vector(params: JointParams, x, beta, width: float = Metric().width):
+    """``forward_metric_vector`` of n joints at once, each with its own design, errors and
+    angle: ``params`` with a leading axis n on every array, x (n, 30), beta (n,).  Forward
+    only, one program for every batch of the same size: the finite differences of the
+    errors and of the design (tests) run through it alike."""
+    return jax.vmap(lambda p, xx, b: forward_metric_vector(p, xx, b, width))(params, x, beta)
 
 
 def forward_metric_vector(params: JointParams, x, beta, width: float = Metric().width):

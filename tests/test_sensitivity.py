@@ -61,6 +61,7 @@ TAYLOR_START = {"flatness": 4e-6, "groove_radius": 4e-6, "groove_inclination": 1
 # loaded, so there the step can be 10x longer).
 FD_STEP = {"flatness": 2e-9, "groove_radius": 2e-8, "groove_inclination": 2e-9}
 N_TAYLOR = 5  # f(x) and the four Taylor steps
+N_PERTURBED = N_TAYLOR + 4 * 30  # the ``perturbed`` batch: x, Taylor steps, +-h and +-h/2
 
 
 def _taylor_direction():
@@ -102,7 +103,9 @@ def perturbed(params):
             taylor = x0 + _taylor_steps(case)[:, None] * _taylor_direction()
             fd = x0 + np.concatenate([np.eye(30) * hh * sign for hh in (h, h / 2)
                                       for sign in (1, -1)])
-            cache[case] = np.asarray(f(jnp.asarray(np.concatenate([x0[None], taylor, fd]))))
+            batch = np.concatenate([x0[None], taylor, fd])
+            assert batch.shape == (N_PERTURBED, 30)  # the design test reuses this program
+            cache[case] = np.asarray(f(jnp.asarray(batch)))
         return cache[case]
 
     return get
@@ -171,8 +174,8 @@ def test_other_metrics_gradients_match_central_differences(params, perturbed, me
     assert not bad.any(), [(sz.entry_names()[i], fd[i], g[i]) for i in np.flatnonzero(bad)]
 
 
-@pytest.mark.slow  # stage 2: a forward program vmapped over the design (~3 min cold)
-def test_design_gradient_matches_central_differences(params, base):
+@pytest.mark.slow  # stage 2: the base gradients' reverse-mode program (shared, see below)
+def test_design_gradient_matches_central_differences(params, base, perturbed):
     """d RMS / d (groove inclination gamma, pressure angle alpha, articulation beta) at the
     paper's flatness state against central differences, 1e-3 relative.  h = 1e-6 rad:
     measured relative differences at h = 1e-6 / 1e-7 / 1e-8: gamma 1.3e-5 / 3.7e-6 / 6.9e-4,
@@ -187,22 +190,30 @@ def test_design_gradient_matches_central_differences(params, base):
     g = base["flatness"].design
     h = 1e-6
     m = sz.Metric("rms")
-    x = sz._flatten(errors)
-
-    def metric(p, beta):  # the function the gradient program differentiates, forward only
-        return sz.forward_metric_vector(p, x, beta, m.width) @ m.weights()
+    x = np.asarray(sz._flatten(errors))
 
     def with_(name, v):
         return eqx.tree_at(lambda p: getattr(p, name), params, jnp.asarray(v))
 
-    # the six perturbed joints (+-h in gamma, alpha, beta) in one vmapped forward program:
-    # constant steps run in lockstep, so the batch costs about one run, not six reverse passes
+    # the six perturbed joints (+-h in gamma, alpha, beta) through the program the
+    # ``perturbed`` fixture compiled (``sz.design_metric_vector``: the function the gradient
+    # program differentiates, forward only, each member its own design and angle), padded to
+    # its batch of N_PERTURBED with the unperturbed joint: no second forward program
     names = ("groove_inclination", "pressure_angle")
     points = [(with_(n, float(getattr(params, n)) + s * h), BETA) for n in names for s in (1, -1)]
     points += [(params, BETA + s * h) for s in (1, -1)]
-    batch = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v, jnp.float64) for v in x]),
-                         *points)
-    f = np.asarray(jax.jit(jax.vmap(metric))(*batch)).reshape(3, 2)
+    points += [(params, BETA)] * (N_PERTURBED - len(points))
+    batch = jax.tree.map(lambda *v: jnp.stack([jnp.asarray(a) for a in v]), *points)
+    rows = sz.design_metric_vector(batch[0], jnp.asarray(np.tile(x, (N_PERTURBED, 1))),
+                                   batch[1], sz.Metric().width)
+    assert m.width == sz.Metric().width  # the fixture's program: same width, RMS's weights
+    f = (np.asarray(rows) @ np.asarray(m.weights()))
+    # the padding is the unperturbed joint: the fixture's own x0 row, the same program and
+    # inputs in another lane (which may round otherwise: vector against remainder loops), so
+    # equal to the round-off of one evaluation (2.8e-17 measured above; bound 1e-15)
+    f0 = rms(perturbed("flatness")[0])
+    assert abs(f[-1] - f0) < 1e-15, (f[-1], f0)
+    f = f[:6].reshape(3, 2)
     fd = (f[:, 0] - f[:, 1]) / (2 * h)
     for name, d in zip(names + ("beta",), fd):
         want = float(getattr(g, name))
