@@ -3,7 +3,7 @@ run of the default program reuses the same compiled function and the same result
 
 from rzeppa_jax._xla import use_measured_cpu_flags
 
-# the command line's XLA CPU flag (rzeppa_jax/_xla.py: ~20 % faster compiles, 40 % fewer
+# the command line's XLA CPU flags (rzeppa_jax/_xla.py: ~20 % faster compiles, 40 % fewer
 # memory maps), set before the first computation so that the suite runs the programs users get
 use_measured_cpu_flags()
 

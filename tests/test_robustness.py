@@ -110,20 +110,23 @@ def test_solver_failure_is_reported_with_advice(params):
 
 
 def test_measured_cpu_flag_respects_the_users_choice(monkeypatch):
-    """The command line's XLA flag (rzeppa_jax/_xla.py) is added to an empty XLA_FLAGS, keeps
-    the other flags, leaves an explicit choice of the same flag alone, and is not set for a
-    jaxlib older than the one measured (XLA aborts on a flag it does not know)."""
+    """The command line's XLA flags (rzeppa_jax/_xla.py) are added to an empty XLA_FLAGS, keep
+    the other flags, leave an explicit choice of one of them alone (the others still added),
+    and are not set for a jaxlib older than the one measured (XLA aborts on a flag it does
+    not know)."""
     from rzeppa_jax import _xla
 
+    assert len(_xla.FLAGS) == 2 and _xla.FLAGS[1] == "--xla_cpu_experimental_ynn_fusion_type="
     env = {}
     _xla.use_measured_cpu_flags(env)
-    assert env["XLA_FLAGS"] == _xla.FLAG
+    assert env["XLA_FLAGS"].split() == list(_xla.FLAGS)
     env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     _xla.use_measured_cpu_flags(env)
-    assert env["XLA_FLAGS"].split() == ["--xla_force_host_platform_device_count=2", _xla.FLAG]
-    env = {"XLA_FLAGS": f"--{_xla.FLAG_NAME}=true"}
+    assert env["XLA_FLAGS"].split() == ["--xla_force_host_platform_device_count=2",
+                                        *_xla.FLAGS]
+    env = {"XLA_FLAGS": f"--{_xla.MEASURED[0][0]}=true"}
     assert _xla.use_measured_cpu_flags(env) is False
-    assert env["XLA_FLAGS"] == f"--{_xla.FLAG_NAME}=true"
+    assert env["XLA_FLAGS"].split() == [f"--{_xla.MEASURED[0][0]}=true", _xla.FLAGS[1]]
     monkeypatch.setattr(_xla, "MIN_JAXLIB", (99, 0))
     env = {}
     assert _xla.use_measured_cpu_flags(env) is False and "XLA_FLAGS" not in env

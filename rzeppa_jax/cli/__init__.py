@@ -166,8 +166,8 @@ def main(argv=None) -> int:
     from .._cache import enable_compile_cache, use_storable_checks
     from .._xla import use_measured_cpu_flags
 
-    # before the first computation: XLA reads its flags when the backend starts (~20 %
-    # faster compiles and runs here, rzeppa_jax/_xla.py)
+    # before the first computation: XLA reads its flags when the backend starts (faster
+    # compiles and runs here, measured: rzeppa_jax/_xla.py)
     use_measured_cpu_flags()
     args = build_parser().parse_args(argv)
     args.argv = None if argv is None else list(argv)
