@@ -29,9 +29,14 @@ import os
 import subprocess
 import sys
 
-BASE = "--xla_cpu_use_fusion_emitters=false"  # the package's measured flag (rzeppa_jax/_xla.py)
-SETTINGS = {"package flags": BASE,
-            "package flags, no YNNPACK fusion": BASE + " --xla_cpu_experimental_ynn_fusion_type="}
+from rzeppa_jax._xla import FLAGS  # the package's measured flags (no JAX backend started)
+
+YNN = "--xla_cpu_experimental_ynn_fusion_type="
+assert YNN in FLAGS
+# the first setting is the reference of the ratios
+SETTINGS = {"fusion-emitter flag only": " ".join(f for f in FLAGS if f != YNN),
+            "package flags (no YNNPACK fusion)": " ".join(FLAGS)}
+REFERENCE = next(iter(SETTINGS))
 
 
 def _child(programs: list[str], repeats: int) -> None:
@@ -80,9 +85,9 @@ def main():
             if line.startswith("{"):
                 rows.append((label, json.loads(line)))
                 print(label, rows[-1][1], flush=True)
-    first = {(r["program"]): r for label, r in rows if label == "package flags"}
+    first = {r["program"]: r for label, r in rows if label == REFERENCE}
     print("\n| XLA flags | program | compile s | first call s | later calls s (median) "
-          "| first / later | first call x package flags' | peak-to-peak |")
+          f"| first / later | first call x {REFERENCE}'s | peak-to-peak |")
     print("|---|---|---|---|---|---|---|---|")
     for label, r in rows:
         ref = first[r["program"]]

@@ -61,7 +61,7 @@ def use_measured_cpu_flags(environ=None) -> bool:
     added = [flag for (name, _), flag in zip(MEASURED, FLAGS) if name not in named]
     if added:
         environ["XLA_FLAGS"] = " ".join(given + added)  # child processes get them too
-    if not all(flag in given + added for flag in FLAGS):
+    if not set(FLAGS) <= set(given + added):
         return False
     try:
         from jax._src import xla_bridge

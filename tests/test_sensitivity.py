@@ -207,7 +207,7 @@ def test_design_gradient_matches_central_differences(params, base, perturbed):
     rows = sz.design_metric_vector(batch[0], jnp.asarray(np.tile(x, (N_PERTURBED, 1))),
                                    batch[1], sz.Metric().width)
     assert m.width == sz.Metric().width  # the fixture's program: same width, RMS's weights
-    f = (np.asarray(rows) @ np.asarray(m.weights()))
+    f = rms(rows)
     # the padding is the unperturbed joint: the fixture's own x0 row, the same program and
     # inputs in another lane (which may round otherwise: vector against remainder loops), so
     # equal to the round-off of one evaluation (2.8e-17 measured above; bound 1e-15)
