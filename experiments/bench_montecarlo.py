@@ -1,11 +1,14 @@
 """Monte Carlo throughput: the vmapped (and device-sharded) batch against a Python loop over
 single jitted simulations, in the same run, for several chunk sizes; on the quasi-static path
-both engines (``QuasiStaticSettings.engine``: "batched", the default, and "per-joint", the
-vmapped single-joint sweep it replaced), with their compile times.
+the engines of ``experiments/qs_engines.py`` ("batched", the default, with the per-ball
+Jacobian; "batched-dense", the same engine with ``jax.jacfwd`` of the whole residual, the
+default before 2026-12-21; "per-joint", the vmapped single-joint sweep), with their compile
+times and the ratio to "batched-dense" at the same chunk size.
 
     python experiments/bench_montecarlo.py            # quasi-static n = 256, dynamic n = 16
     python experiments/bench_montecarlo.py --quick    # fewer chunk sizes
     python experiments/bench_montecarlo.py --qs-only  # the quasi-static rows alone
+    python experiments/bench_montecarlo.py --qs-only --engines batched,batched-dense --chunks 16,64
 
 Samples: the paper's error sizes as tolerances on every window and inner groove (flatness
 +-0.2 mm, inner groove radius +-0.3 mm, inclination +-0.5 deg, uniform), beta = 15 deg.
@@ -24,6 +27,7 @@ from rzeppa_jax import montecarlo as mc
 from rzeppa_jax.quasistatic import irregularity
 
 from bench_quasistatic import timed  # noqa: E402  (same folder; median of repeats)
+from qs_engines import VARIANTS  # noqa: E402  (same folder)
 
 
 def main():
@@ -35,7 +39,14 @@ def main():
     ap.add_argument("--qs-only", action="store_true", help="skip the dynamic rows")
     ap.add_argument("--chunks", type=str, default=None,
                     help="quasi-static chunk sizes, comma-separated (default 16,64,256)")
+    ap.add_argument("--engines", default=",".join(VARIANTS),
+                    help="quasi-static engines, comma-separated, of: " + ", ".join(VARIANTS))
     args = ap.parse_args()
+    # the command line's XLA flags (rzeppa_jax._xla), before the first computation
+    print(f"XLA flags set: {rz.use_measured_cpu_flags()}", flush=True)
+    engines = args.engines.split(",")
+    if set(engines) - set(VARIANTS):
+        ap.error(f"--engines {args.engines}: allowed " + ", ".join(VARIANTS))
     params, beta, spec = rz.JointParams(), 15 * rz.DEG, mc.ToleranceSpec.paper()
     key = jax.random.key(0)
     print(f"devices: {jax.devices()}")
@@ -48,13 +59,15 @@ def main():
     errs = [spec.sample(key, i) for i in range(n_loop)]
     comp, med = timed(lambda: [single(e) for e in errs], repeats=args.repeats)
     loop_rate = n_loop / med * 60
-    rows.append(("quasi-static", "Python loop (jit per sample)", "-", comp, loop_rate, 1.0))
+    rows.append(("quasi-static", "Python loop (jit per sample)", "-", comp, loop_rate, 1.0,
+                 None))
 
     chunks = (32, 128) if args.quick else (16, 64, 256)
     if args.chunks:
         chunks = tuple(int(c) for c in args.chunks.split(","))
-    for engine in rz.QuasiStaticSettings.ENGINES:
-        st = rz.QuasiStaticSettings(engine=engine)
+    dense = {}
+    for engine in sorted(engines, key=lambda e: e != "batched-dense"):  # the reference first
+        st = rz.QuasiStaticSettings(**VARIANTS[engine])
         for c in chunks:
             ev = mc.make_evaluator(spec, params, beta, st)
             idx = np.arange(args.n)
@@ -64,8 +77,10 @@ def main():
 
             comp, med = timed(run, repeats=args.repeats)
             rate = args.n / med * 60
+            if engine == "batched-dense":
+                dense[c] = rate
             rows.append(("quasi-static", f"{engine} engine, chunk {c}", c, comp, rate,
-                         rate / loop_rate))
+                         rate / loop_rate, rate / dense[c] if c in dense else None))
             print(rows[-1], flush=True)
     if args.qs_only:
         return _table(rows, args, 0)
@@ -77,7 +92,7 @@ def main():
     errs = [spec.sample(key, i) for i in range(nd)]
     comp, med = timed(lambda: [single_d(e) for e in errs], repeats=1)
     loop_d = nd / med * 60
-    rows.append(("dynamic Tsit5", "Python loop (jit per sample)", "-", comp, loop_d, 1.0))
+    rows.append(("dynamic Tsit5", "Python loop (jit per sample)", "-", comp, loop_d, 1.0, None))
     for c in ((8,) if args.quick else (4, 16)):
         ev = mc.make_evaluator(spec, params, beta, dyn)
         idx = np.arange(nd)
@@ -87,7 +102,7 @@ def main():
 
         comp, med = timed(run, repeats=1)
         rate = nd / med * 60
-        rows.append(("dynamic Tsit5", f"vmap, chunk {c}", c, comp, rate, rate / loop_d))
+        rows.append(("dynamic Tsit5", f"vmap, chunk {c}", c, comp, rate, rate / loop_d, None))
         print(rows[-1], flush=True)
 
     _table(rows, args, nd)
@@ -97,10 +112,11 @@ def _table(rows, args, nd):
     print(f"\nMonte Carlo throughput, beta 15 deg, paper's tolerances; n = {args.n} "
           f"(quasi-static), {nd} (dynamic); medians of {args.repeats} (dynamic: 1) runs; "
           f"compile: the first run less the median (a chunk size's first chunk)\n")
-    print("| path | evaluation | chunk | compile s | samples / min | x loop |")
-    print("|---|---|---|---|---|---|")
-    for path, how, c, comp, rate, ratio in rows:
-        print(f"| {path} | {how} | {c} | {comp:.1f} | {rate:.0f} | {ratio:.2f} |")
+    print("| path | evaluation | chunk | compile s | samples / min | x loop | x batched-dense |")
+    print("|---|---|---|---|---|---|---|")
+    for path, how, c, comp, rate, ratio, vs_dense in rows:
+        tail = "-" if vs_dense is None else f"{vs_dense:.2f}"
+        print(f"| {path} | {how} | {c} | {comp:.1f} | {rate:.0f} | {ratio:.2f} | {tail} |")
 
 
 if __name__ == "__main__":

@@ -62,6 +62,28 @@ class Grooves(eqx.Module):
         )
 
 
+def medial_point_offset(radius0, incl0, d_radius, d_incl, u_k, du, frames=None):
+    """P(u_k + du) - P0(u_k) for the six medial circles of one ring (ring frame), where P has
+    radius radius0 + d_radius and inclination incl0 + d_incl and P0 is the nominal circle.
+    Written in differences (half-angle sines), so its round-off is relative to the offset
+    (micrometres), not to the point (centimetres).  ``frames``: (e_r, e_t) if not the six
+    grooves' (``pitch_frames``); one ball's, with scalar angles, gives that ball's offset."""
+    e_r, e_t = pitch_frames() if frames is None else frames
+    e_tr = jnp.cross(e_t, e_r)
+    e_zr = jnp.cross(jnp.broadcast_to(E_Z, e_r.shape), e_r)
+    g = incl0 + d_incl
+    half = jnp.sin(0.5 * d_incl)
+    db = (-2.0 * jnp.sin(incl0 + 0.5 * d_incl) * half)[..., None] * e_tr + (
+        2.0 * jnp.cos(incl0 + 0.5 * d_incl) * half)[..., None] * e_zr  # b - b0
+    b = jnp.cos(g)[..., None] * e_tr + jnp.sin(g)[..., None] * e_zr
+    u = u_k + du
+    mid, sh = u_k + 0.5 * du, jnp.sin(0.5 * du)
+    unit = jnp.cos(u)[..., None] * e_r + jnp.sin(u)[..., None] * b
+    d_unit = ((-2.0 * jnp.sin(mid) * sh)[..., None] * e_r
+              + (2.0 * jnp.cos(mid) * sh)[..., None] * b + jnp.sin(u_k)[..., None] * db)
+    return d_radius[..., None] * unit + radius0 * d_unit
+
+
 def grooves(radius, inclination) -> Grooves:
     e_r, e_t = pitch_frames()
     n = jnp.cos(inclination)[:, None] * e_t + jnp.sin(inclination)[:, None] * E_Z

@@ -25,7 +25,10 @@ every angle converged.
 
 The equations are the package's own (``quasistatic.residual``): the same roots as the
 per-joint engine, to its tolerance.  z' comes from the implicit function theorem with the
-Jacobian of the last iterate, as there.
+Jacobian of the last iterate, as there.  Each pass's G and G_z come from the settings
+(``QuasiStaticSettings._value_and_state_jacobian``: per-ball derivatives where the contact
+model has them, else ``jax.jacfwd`` of the residual), at a fixed angle: the kinematic
+reference is computed once per solve, and G_theta once at its last iterate.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ import jax
 import jax.numpy as jnp
 
 from .kinematics import TWIST, Model
-from .state import STATE_SCALE, start_guess
+from .state import STATE_SCALE, kinematic_reference, start_guess
 
 # Levenberg-Marquardt damping at the first pass, relative to diag(J^T J) (Marquardt's
 # scaling): a cautious start from the ideal kinematics, Newton's step along the continuation
@@ -70,6 +73,23 @@ def value_and_jacobian(residual, z, theta, model):
     return val, jac
 
 
+def value_and_state_jacobian(residual, z, theta, model, kin):
+    """G(z) and G_z of ``residual`` (differentiated whole, ``jax.jacfwd``) for one joint at a
+    fixed angle, the kinematic reference ``kin`` at that angle given."""
+
+    def g(x):
+        val = residual(x, theta, model, kin=kin)
+        return val, val
+
+    return jax.jacfwd(g, has_aux=True)(z)[::-1]
+
+
+def angle_rate(residual, z, theta, model):
+    """G_theta at z: one forward tangent through the residual and its kinematic reference
+    (the path rate z' = -G_z^{-1} G_theta needs it at the root only)."""
+    return jax.jvp(lambda th: residual(z, th, model), (theta,), (jnp.ones_like(theta),))[1]
+
+
 def _over_batch(fn):
     """fn(z, theta, model) of one joint and angle -> over joints (axis 0: z, theta, model)
     and chains (axis 1: z, theta): every lane (joint, chain) at its own angle."""
@@ -77,7 +97,8 @@ def _over_batch(fn):
     return jax.vmap(over_chains, in_axes=(0, 0, 0))
 
 
-def _solve_angle(residual, models, theta, z, mu0, plain, active, max_steps, rtol, atol):
+def _solve_angle(residual, state_jacobian, models, theta, z, mu0, plain, active, max_steps,
+                 rtol, atol):
     """Damped Newton (Levenberg-Marquardt direction, backtracking) from z (joints, chains, n)
     at each lane's angle theta (joints, chains), the lanes where ``active`` is false held as
     converged; returns (z, [G_z | G_theta], converged, passes) (the first pass only
@@ -91,22 +112,24 @@ def _solve_angle(residual, models, theta, z, mu0, plain, active, max_steps, rtol
     iterates along the continuation, which crosses the shallow false minima of |G|^2 that a
     ball-cage spring near zero load leaves (its stiffness goes as the square root of the
     deflection: a damped search stalled in one 0.4 urad from the root at |G| = 1e-4 N m,
-    measured); the damped search is the start's, from the ideal kinematics.  One Jacobian
-    evaluation per pass, the only copy of the residual's code in the loop."""
-    val_jac = _over_batch(lambda zz, th, m: value_and_jacobian(residual, zz, th, m))
+    measured); the damped search is the start's, from the ideal kinematics.  One evaluation
+    of G and G_z per pass (``state_jacobian(z, theta, model, kin)``), the only copy of the
+    residual's code in the loop; the kinematic reference ``kin`` is computed once before it
+    (it depends on the angle alone), and G_theta once after it, at the last iterate."""
+    kin = jax.vmap(jax.vmap(kinematic_reference, in_axes=(None, 0)))(models, theta)
+    val_jac = jax.vmap(jax.vmap(state_jacobian, in_axes=(0, 0, None, 0)))
     shape, n = z.shape[:2], z.shape[-1]
     # the first pass only evaluates G and G_z at z (a zero step, accepted): one copy of the
     # Jacobian's code in the program instead of two (XLA's compile time follows its size)
-    state = (z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n, n + 1), shape + (n, n + 1)),
+    state = (z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n), shape + (n, n)),
              jnp.full(shape, mu0), jnp.ones(shape), ~active, jnp.zeros((), jnp.int32))
 
     def cond(s):
         return jnp.any(~s[5]) & (s[6] <= max_steps)  # the first pass is no step
 
     def body(s):
-        z, g, jac_t, mu, length, done, it = s
+        z, g, jac, mu, length, done, it = s
         primed = it > 0
-        jac = jac_t[..., :-1]
         jt = jnp.swapaxes(jac, -1, -2)
         a = jt @ jac
         grad = jnp.einsum("...ij,...j->...i", jt, g)
@@ -115,7 +138,7 @@ def _solve_angle(residual, models, theta, z, mu0, plain, active, max_steps, rtol
         lhs = a + (mu[..., None] * scale)[..., None] * jnp.eye(n)
         step = jnp.where(primed, -jnp.linalg.solve(lhs, grad[..., None])[..., 0], 0.0)
         zt = z + length[..., None] * step
-        gt, jact = val_jac(zt, theta, models)
+        gt, jact = val_jac(zt, theta, models, kin)
         finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
         armijo = jnp.sum(gt**2, axis=-1) <= (1.0 - ARMIJO * length) * jnp.sum(g**2, axis=-1)
         accept = (finite & (armijo | plain) & ~done) | ~primed
@@ -134,11 +157,12 @@ def _solve_angle(residual, models, theta, z, mu0, plain, active, max_steps, rtol
                                            jnp.where(give_up, jnp.maximum(4.0 * mu,
                                                                           REJECT_DAMPING), mu)))
         length = jnp.where(held | accept | give_up, 1.0, shorter)
-        return (keep(zt, z), keep(gt, g), keep(jact, jac_t), mu, length, done | converged,
+        return (keep(zt, z), keep(gt, g), keep(jact, jac), mu, length, done | converged,
                 it + 1)
 
     z, _, jac, _, _, done, it = jax.lax.while_loop(cond, body, state)
-    return z, jac, done, it
+    g_theta = _over_batch(lambda zz, th, m: angle_rate(residual, zz, th, m))(z, theta, models)
+    return z, jnp.concatenate([jac, g_theta[..., None]], axis=-1), done, it
 
 
 def angles(settings):
@@ -194,8 +218,9 @@ def sweep(models: Model, settings, residual, atol, roots: bool = False):
             # a lane that cannot converge holds the whole chunk in lockstep meanwhile
             fresh = jnp.any(active & (level == 0))
             budget = jnp.where(fresh, cap, max(settings.max_steps // 4, 2))
-            z1, jac, done, it = _solve_angle(residual, models, at, guess, mu0, ~first, active,
-                                             budget, settings.rtol, atol)
+            z1, jac, done, it = _solve_angle(residual, settings._value_and_state_jacobian,
+                                             models, at, guess, mu0, ~first, active, budget,
+                                             settings.rtol, atol)
             v1 = -jnp.linalg.solve(jac[..., :-1], jac[..., -1:])[..., 0]
             good = active & done & jnp.all(jnp.isfinite(v1), axis=-1)
             give_up = active & ~good & (level >= top)

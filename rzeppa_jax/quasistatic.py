@@ -81,6 +81,11 @@ class QuasiStaticSettings(AbstractSolutionPath):
         tried again in halves); "per-joint" vmaps the single-joint sweep (optimistix's
         solvers, as ``solve`` and the gradients use; the fallback's engine).  Figures:
         docs/performance.md.
+    jacobian: how the batched engine's Newton passes get G_z: "per-ball" (default) assembles
+        it from each ball's derivatives in its five coordinates (``contact.paper_balls``,
+        where the contact model has them; the same matrix to round-off), "dense" is
+        ``jax.jacfwd`` of the whole residual over the 15 coordinates (the engine before
+        2026-12-21; any contact model).  Figures: docs/performance.md.
     robust: run the trust region from every continuation predictor, before Newton (2-5 steps
         more per angle).  Where a contact passes through zero load its stiffness vanishes and
         plain Newton from the predictor may creep without meeting the tolerance (measured: 1 of
@@ -96,13 +101,18 @@ class QuasiStaticSettings(AbstractSolutionPath):
     chains: int = eqx.field(static=True, default=8)
     robust: bool = eqx.field(static=True, default=False)
     engine: str = eqx.field(static=True, default="batched")
+    jacobian: str = eqx.field(static=True, default="per-ball")
 
     ENGINES: ClassVar[tuple[str, ...]] = ("per-joint", "batched")
+    JACOBIANS: ClassVar[tuple[str, ...]] = ("per-ball", "dense")
 
     def __check_init__(self):
         if self.engine not in self.ENGINES:
             raise ValueError(f"QuasiStaticSettings.engine = {self.engine!r}; allowed: "
                              + ", ".join(repr(e) for e in self.ENGINES))
+        if self.jacobian not in self.JACOBIANS:
+            raise ValueError(f"QuasiStaticSettings.jacobian = {self.jacobian!r}; allowed: "
+                             + ", ".join(repr(e) for e in self.JACOBIANS))
         if self.samples_per_revolution < 32:
             raise ValueError(
                 f"QuasiStaticSettings.samples_per_revolution = {self.samples_per_revolution}; "
@@ -139,9 +149,26 @@ class QuasiStaticSettings(AbstractSolutionPath):
         r, ok, _ = qs_batched.sweep(models, self, self._residual, _newton_atol(self, models))
         return jnp.concatenate([r, r[:, :1]], axis=1), ok
 
-    def _residual(self, z, theta, model: Model):
+    def _residual(self, z, theta, model: Model, kin=None):
         """``residual`` with these settings' inertial loads: G(z, theta; model)."""
-        return residual(z, theta, model, self.inertial)
+        return residual(z, theta, model, self.inertial, kin)
+
+    def _value_and_state_jacobian(self, z, theta, model: Model, kin):
+        """G and G_z at a fixed angle, ``kin`` the kinematic reference there: the batched
+        engine's Newton pass.  "per-ball" (where the contact model has it,
+        ``AbstractContactModel.ball_jacobian``) assembles G_z from each ball's five-coordinate
+        derivatives; "dense" (and any other model) is ``jax.jacfwd`` of the residual over the
+        15 coordinates.  The same G_z to round-off (``tests/test_quasistatic.py``)."""
+        out = None
+        if self.jacobian == "per-ball":
+            out = model.contact.ball_jacobian(model, z, theta, kin, STATE_SCALE, self.inertial)
+        if out is None:
+            return qs_batched.value_and_state_jacobian(self._residual, z, theta, model, kin)
+        g, jac = out
+        if model.params.cage_support is CageSupport.BISECTOR:  # as ``residual``
+            g = g.at[CAGE].set(z[CAGE])
+            jac = jac.at[CAGE].set(jnp.eye(z.shape[-1])[CAGE])
+        return g, jac
 
     def batched_engine(self, models: Model) -> bool:
         """Whether ``irregularity_batch`` takes the batched engine for these models (static)."""
@@ -197,18 +224,20 @@ def _force_scale(model: Model):
     return residual_weights(model.params) * omega**2 * STATE_SCALE
 
 
-def residual(z, theta, model: Model, inertial: bool = True):
+def residual(z, theta, model: Model, inertial: bool = True, kin=None):
     """Equilibrium residual G(z, theta) in generalised-force units [N m] (zero at equilibrium).
 
     inertial=True: the equations of motion with the elastic coordinates at rest relative to
     the rigid kinematics (relative velocity and acceleration zero), i.e. springs + torque +
     inertial loads of steady rotation, mass-weighted.  inertial=False: springs + torque only.
+    ``kin``: ``state.kinematic_reference(model, theta)`` if the caller has it (it depends on
+    theta alone: a Newton solve at a fixed angle computes it once).
     """
     p = model.params
     if inertial:
-        g = equilibrium_residual(z, (model, theta), inline=True) * _force_scale(model)
+        g = equilibrium_residual(z, (model, theta), inline=True, kin=kin) * _force_scale(model)
     else:
-        qk, _, _ = kinematic_reference(model, theta)
+        qk, _, _ = kinematic_reference(model, theta) if kin is None else kin
         g = static_forces(model, qk + STATE_SCALE * z, theta / p.omega_in, STATE_SCALE * z, qk)
     if p.cage_support is CageSupport.BISECTOR:
         g = g.at[CAGE].set(z[CAGE])

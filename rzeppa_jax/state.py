@@ -200,10 +200,12 @@ def _vector_field_program(theta, z, model: Model):
     return _vector_field_inline(theta, z, model)
 
 
-def _vector_field_inline(theta, z, model: Model):
+def _vector_field_inline(theta, z, model: Model, kin=None):
+    """The field traced in place; ``kin``: ``kinematic_reference(model, theta)`` if the caller
+    has it (a solve at a fixed angle computes it once, not in every iteration)."""
     omega = model.params.omega_in
     nq = model.contact.n_coordinates()
-    qk, dqk, ddqk = kinematic_reference(model, theta)
+    qk, dqk, ddqk = kinematic_reference(model, theta) if kin is None else kin
     q = qk + STATE_SCALE * z[:nq]
     qd = omega * (dqk + STATE_SCALE * z[nq : 2 * nq])
     qdd, p_in, p_out, p_diss = accelerations_and_powers(model, q, qd, theta / omega,
@@ -225,16 +227,20 @@ def augmented_vector_field(theta, y, model: Model):
     return jnp.concatenate([dz, works])
 
 
-def equilibrium_residual(zpos, args, inline: bool = False):
+def equilibrium_residual(zpos, args, inline: bool = False, kin=None):
     """Accelerations with the relative velocity set to zero: quasi-static balance incl. the
     inertial loads of steady rotation.  ``inline``: trace the field in place, not as the
     shared sub-program (the quasi-static sweep, vmapped over angles and joints, ran 2x slower
-    and compiled longer through the sub-program: 601 against 1180 joints a minute)."""
+    and compiled longer through the sub-program: 601 against 1180 joints a minute); ``kin``
+    (inline only): the kinematic reference at theta, if the caller has it."""
     model, theta = args
     nq = zpos.shape[0]
     z = jnp.concatenate([zpos, jnp.zeros(nq)])
-    field = _vector_field_inline if inline else _vector_field
-    res = field(theta, z, model)[0][nq:]
+    if inline:
+        res = _vector_field_inline(theta, z, model, kin)[0][nq:]
+    else:
+        assert kin is None, "the shared sub-program computes its own kinematic reference"
+        res = _vector_field(theta, z, model)[0][nq:]
     if model.params.cage_support is CageSupport.BISECTOR:
         res = res.at[CAGE].set(zpos[CAGE])
     return res

@@ -258,3 +258,48 @@ def test_non_convergence_is_reported_with_angle_and_residual(params):
         rz.simulate(params, rz.paper_flatness(), 15 * rz.DEG, settings)
     res = rz.simulate(params, rz.paper_flatness(), 15 * rz.DEG, settings, throw=False)
     assert not bool(res.equilibrium_result == optx.RESULTS.successful)
+
+
+@pytest.mark.parametrize("inertial", [True, False])
+@pytest.mark.parametrize("support", [rz.CageSupport.FREE, rz.CageSupport.BISECTOR])
+def test_per_ball_jacobian_equals_the_dense_one(inertial, support):
+    """Issue 18: the batched engine's Newton pass takes G and G_z from each ball's
+    five-coordinate derivatives (``contact.paper_balls``) instead of ``jax.jacfwd`` of the
+    whole residual over 15 coordinates.  Both are the same functions; at points away from a
+    root (where every term is loaded: 3 urad off the start, errors of every kind) they agree
+    to 1e-13 of the largest entry.  The bound: the same arithmetic summed in another order
+    (six balls, the arrowhead solve), ~1e-15 measured; the smallest physical term, the
+    dampers at the rigid kinematics' velocity, is 7e-8 of G and 3e-5 of G_z there
+    (measured with damping_ratio = 0), so a term left out or mis-signed fails by orders of
+    magnitude."""
+    from rzeppa_jax import montecarlo as mc
+    from rzeppa_jax.kinematics import make_model
+    from rzeppa_jax.quasistatic import residual
+    from rzeppa_jax.state import kinematic_reference, start_guess
+
+    params = rz.JointParams(cage_support=support)
+    settings = rz.QuasiStaticSettings(inertial=inertial)
+    assert settings.jacobian == "per-ball"  # the default
+    spec = mc.ToleranceSpec.from_engineering(
+        cage_flatness_mm=0.2, inner_groove_radius_mm=0.05, outer_groove_radius_mm=0.05,
+        inner_groove_inclination_deg=0.5, outer_groove_inclination_deg=0.5)
+
+    @jax.jit
+    def both(z, theta, model):
+        kin = kinematic_reference(model, theta)
+        per_ball = settings._value_and_state_jacobian(z, theta, model, kin)
+        dense = (residual(z, theta, model, inertial),
+                 jax.jacfwd(lambda x: residual(x, theta, model, inertial))(z))
+        return per_ball, dense
+
+    for i, theta in enumerate([0.3, 2.0]):
+        model = make_model(params, spec.sample(jax.random.key(7), i), 15 * rz.DEG)
+        z = start_guess(model, theta) + 3.0 * jax.random.normal(jax.random.key(i), (15,))
+        (g1, j1), (g0, j0) = both(z, theta, model)
+        assert float(jnp.max(jnp.abs(g1 - g0))) <= 1e-13 * float(jnp.max(jnp.abs(g0)))
+        assert float(jnp.max(jnp.abs(j1 - j0))) <= 1e-13 * float(jnp.max(jnp.abs(j0)))
+
+
+def test_a_wrong_jacobian_setting_is_refused():
+    with pytest.raises(ValueError, match="jacobian = 'sparse'; allowed: 'per-ball', 'dense'"):
+        rz.QuasiStaticSettings(jacobian="sparse")

@@ -74,6 +74,12 @@ class AbstractContactModel(eqx.Module):
         """Where every equilibrium search at input angle ``theta`` starts, in units of
         ``scale`` relative to ``kinematic_reference``."""
 
+    def ball_jacobian(self, model, z, theta, kin, scale, inertial: bool):
+        """The quasi-static residual G and its Jacobian G_z at a fixed angle from per-ball
+        derivatives (``kin`` the kinematic reference at theta, z in units of ``scale``), or
+        None where the model has none (the engine then differentiates the whole residual)."""
+        return None
+
     # --- energies and forces -----------------------------------------------------------
     @abc.abstractmethod
     def potential(self, model, x):

@@ -26,12 +26,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..geometry import (
-    E_Z,
     cage_normal,
     grooves,
     kinematic_u,
     kinematic_u_derivatives,
-    pitch_frames,
+    medial_point_offset,
     rot_y,
     rot_z,
 )
@@ -48,11 +47,11 @@ from ..kinematics import (
     zx,
 )
 from ..observables import Observables, RingLoads, assemble
+from . import paper_balls
 from .base import AbstractContactModel
+from .paper_balls import U_IN, U_OUT  # the layout below
 
 NQ = 15
-U_IN = slice(3, 9)
-U_OUT = slice(9, 15)
 # Cage tilt of the equilibrium searches' start, both axes [rad] (1 nrad): on the bisector
 # plane, with no window or inner-groove error, every ball-cage spring of the start is exactly
 # unloaded, where Hertz stiffness is exactly zero, so the Jacobian's cage rows and columns
@@ -77,27 +76,6 @@ def deflections(model: Model, x_in, x_out, m):
     return d, s
 
 
-def _point_offset(radius0, incl0, d_radius, d_incl, u_k, du):
-    """P(u_k + du) - P0(u_k) for the six medial circles of one ring (ring frame), where P has
-    radius radius0 + d_radius and inclination incl0 + d_incl and P0 is the nominal circle.
-    Written in differences (half-angle sines), so its round-off is relative to the offset
-    (micrometres), not to the point (centimetres)."""
-    e_r, e_t = pitch_frames()
-    e_tr = jnp.cross(e_t, e_r)
-    e_zr = jnp.cross(jnp.broadcast_to(E_Z, e_r.shape), e_r)
-    g = incl0 + d_incl
-    half = jnp.sin(0.5 * d_incl)
-    db = (-2.0 * jnp.sin(incl0 + 0.5 * d_incl) * half)[:, None] * e_tr + (
-        2.0 * jnp.cos(incl0 + 0.5 * d_incl) * half)[:, None] * e_zr  # b - b0
-    b = jnp.cos(g)[:, None] * e_tr + jnp.sin(g)[:, None] * e_zr
-    u = u_k + du
-    mid, sh = u_k + 0.5 * du, jnp.sin(0.5 * du)
-    unit = jnp.cos(u)[:, None] * e_r + jnp.sin(u)[:, None] * b
-    d_unit = ((-2.0 * jnp.sin(mid) * sh)[:, None] * e_r + (2.0 * jnp.cos(mid) * sh)[:, None] * b
-              + jnp.sin(u_k)[:, None] * db)
-    return d_radius[:, None] * unit + radius0 * d_unit
-
-
 def accurate_deflections(model: Model, dq, t, u_k=None):
     """Ball-ball separations d_j and ball-cage deflections s_j (as ``deflections``) from the
     deviation dq of the coordinates from the ideal rigid kinematics at theta = omega t.
@@ -115,9 +93,9 @@ def accurate_deflections(model: Model, dq, t, u_k=None):
     u_in_k, u_out_k = kinematic_u(p, model.beta, theta) if u_k is None else u_k
     r_in = rot_z(theta)
     r_out = rot_y(model.beta) @ r_in
-    off_in = _point_offset(p.groove_radius, p.groove_inclination, e.inner_groove_radius,
+    off_in = medial_point_offset(p.groove_radius, p.groove_inclination, e.inner_groove_radius,
                            e.inner_groove_inclination, u_in_k, dq[U_IN])
-    off_out = _point_offset(p.groove_radius, -p.groove_inclination, e.outer_groove_radius,
+    off_out = medial_point_offset(p.groove_radius, -p.groove_inclination, e.outer_groove_radius,
                             e.outer_groove_inclination, u_out_k, dq[U_OUT])
     pt_out = model.outer.point(u_out_k + dq[U_OUT])
     phi = dq[TWIST]
@@ -207,6 +185,9 @@ class PaperContact(AbstractContactModel):
 
     def start_guess(self, model, theta, scale):
         return self.nominal_twist_guess(model.params, scale)
+
+    def ball_jacobian(self, model, z, theta, kin, scale, inertial: bool):
+        return paper_balls.value_and_jacobian(z, theta, model, kin, scale, inertial)
 
     # ------------------------------------------------------------------ energies, forces
     def potential(self, model, x):
