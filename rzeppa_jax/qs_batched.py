@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 
 from .kinematics import TWIST, Model
-from .state import STATE_SCALE, kinematic_reference, start_guess
+from .state import STATE_SCALE, start_guess
 
 # Levenberg-Marquardt damping at the first pass, relative to diag(J^T J) (Marquardt's
 # scaling): a cautious start from the ideal kinematics, Newton's step along the continuation
@@ -84,12 +84,6 @@ def value_and_state_jacobian(residual, z, theta, model, kin):
     return jax.jacfwd(g, has_aux=True)(z)[::-1]
 
 
-def angle_rate(residual, z, theta, model):
-    """G_theta at z: one forward tangent through the residual and its kinematic reference
-    (the path rate z' = -G_z^{-1} G_theta needs it at the root only)."""
-    return jax.jvp(lambda th: residual(z, th, model), (theta,), (jnp.ones_like(theta),))[1]
-
-
 def _over_batch(fn):
     """fn(z, theta, model) of one joint and angle -> over joints (axis 0: z, theta, model)
     and chains (axis 1: z, theta): every lane (joint, chain) at its own angle."""
@@ -97,8 +91,7 @@ def _over_batch(fn):
     return jax.vmap(over_chains, in_axes=(0, 0, 0))
 
 
-def _solve_angle(residual, state_jacobian, models, theta, z, mu0, plain, active, max_steps,
-                 rtol, atol):
+def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol, atol):
     """Damped Newton (Levenberg-Marquardt direction, backtracking) from z (joints, chains, n)
     at each lane's angle theta (joints, chains), the lanes where ``active`` is false held as
     converged; returns (z, [G_z | G_theta], converged, passes) (the first pass only
@@ -113,11 +106,12 @@ def _solve_angle(residual, state_jacobian, models, theta, z, mu0, plain, active,
     ball-cage spring near zero load leaves (its stiffness goes as the square root of the
     deflection: a damped search stalled in one 0.4 urad from the root at |G| = 1e-4 N m,
     measured); the damped search is the start's, from the ideal kinematics.  One evaluation
-    of G and G_z per pass (``state_jacobian(z, theta, model, kin)``), the only copy of the
-    residual's code in the loop; the kinematic reference ``kin`` is computed once before it
-    (it depends on the angle alone), and G_theta once after it, at the last iterate."""
-    kin = jax.vmap(jax.vmap(kinematic_reference, in_axes=(None, 0)))(models, theta)
-    val_jac = jax.vmap(jax.vmap(state_jacobian, in_axes=(0, 0, None, 0)))
+    of G and G_z per pass (``settings._value_and_state_jacobian``), the only copy of the
+    residual's code in the loop; what does not depend on z (``settings._angle_data``: the
+    kinematic reference, the per-ball constants) is computed once before it, and G_theta
+    once after it, at the last iterate (``settings._angle_rate``)."""
+    kin = jax.vmap(jax.vmap(settings._angle_data, in_axes=(None, 0)))(models, theta)
+    val_jac = jax.vmap(jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, None, 0)))
     shape, n = z.shape[:2], z.shape[-1]
     # the first pass only evaluates G and G_z at z (a zero step, accepted): one copy of the
     # Jacobian's code in the program instead of two (XLA's compile time follows its size)
@@ -161,7 +155,7 @@ def _solve_angle(residual, state_jacobian, models, theta, z, mu0, plain, active,
                 it + 1)
 
     z, _, jac, _, _, done, it = jax.lax.while_loop(cond, body, state)
-    g_theta = _over_batch(lambda zz, th, m: angle_rate(residual, zz, th, m))(z, theta, models)
+    g_theta = _over_batch(settings._angle_rate)(z, theta, models)
     return z, jnp.concatenate([jac, g_theta[..., None]], axis=-1), done, it
 
 
@@ -171,9 +165,10 @@ def angles(settings):
     return (2.0 * math.pi / n) * jnp.arange(n).reshape(c, n // c)
 
 
-def sweep(models: Model, settings, residual, atol, roots: bool = False):
+def sweep(models: Model, settings, atol, roots: bool = False):
     """Equilibria at the n angles of one revolution for a batch of joints (``models``: a
-    ``Model`` with a leading batch axis, e.g. ``jax.vmap(make_model)``; ``atol`` Newton's
+    ``Model`` with a leading batch axis, e.g. ``jax.vmap(make_model)``; ``settings`` the
+    ``QuasiStaticSettings``, whose functions give each pass its G and G_z; ``atol`` Newton's
     tolerance with the contact model's floor, ``quasistatic._newton_atol``): returns the
     irregularity (joints, n), whether every angle of each joint converged (joints,) and the
     batch's iterations at each step of the chains (n / chains,: lockstep, the slowest's);
@@ -218,9 +213,8 @@ def sweep(models: Model, settings, residual, atol, roots: bool = False):
             # a lane that cannot converge holds the whole chunk in lockstep meanwhile
             fresh = jnp.any(active & (level == 0))
             budget = jnp.where(fresh, cap, max(settings.max_steps // 4, 2))
-            z1, jac, done, it = _solve_angle(residual, settings._value_and_state_jacobian,
-                                             models, at, guess, mu0, ~first, active, budget,
-                                             settings.rtol, atol)
+            z1, jac, done, it = _solve_angle(settings, models, at, guess, mu0, ~first,
+                                             active, budget, settings.rtol, atol)
             v1 = -jnp.linalg.solve(jac[..., :-1], jac[..., -1:])[..., 0]
             good = active & done & jnp.all(jnp.isfinite(v1), axis=-1)
             give_up = active & ~good & (level >= top)

@@ -146,25 +146,43 @@ class QuasiStaticSettings(AbstractSolutionPath):
         settings, take the per-joint engine)."""
         if not self.batched_engine(models):
             return super().irregularity_batch(models)
-        r, ok, _ = qs_batched.sweep(models, self, self._residual, _newton_atol(self, models))
+        r, ok, _ = qs_batched.sweep(models, self, _newton_atol(self, models))
         return jnp.concatenate([r, r[:, :1]], axis=1), ok
 
     def _residual(self, z, theta, model: Model, kin=None):
         """``residual`` with these settings' inertial loads: G(z, theta; model)."""
         return residual(z, theta, model, self.inertial, kin)
 
-    def _value_and_state_jacobian(self, z, theta, model: Model, kin):
-        """G and G_z at a fixed angle, ``kin`` the kinematic reference there: the batched
-        engine's Newton pass.  "per-ball" (where the contact model has it,
+    def _angle_data(self, model: Model, theta):
+        """What the batched engine's Newton passes at the angle theta share (computed once
+        per solve): the kinematic reference, and the contact model's per-ball constants
+        where ``jacobian`` is "per-ball" and the model has them (else None)."""
+        kin = kinematic_reference(model, theta)
+        balls = (model.contact.ball_angle_data(model, theta, kin)
+                 if self.jacobian == "per-ball" else None)
+        return kin, balls
+
+    def _angle_rate(self, z, theta, model: Model):
+        """G_theta at z: one forward tangent in the angle through ``_angle_data`` and the G
+        of ``_value_and_state_jacobian`` (the path rate z' = -G_z^{-1} G_theta needs it at
+        the root only; the per-ball G carries the tangent at a fraction of the whole
+        residual's cost, and its Jacobian, unused, is left out of the program)."""
+        def g(th):
+            return self._value_and_state_jacobian(z, th, model, self._angle_data(model, th))[0]
+
+        return jax.jvp(g, (theta,), (jnp.ones_like(theta),))[1]
+
+    def _value_and_state_jacobian(self, z, theta, model: Model, data):
+        """G and G_z at a fixed angle (``data`` from ``_angle_data``): the batched engine's
+        Newton pass.  "per-ball" (where the contact model has it,
         ``AbstractContactModel.ball_jacobian``) assembles G_z from each ball's five-coordinate
         derivatives; "dense" (and any other model) is ``jax.jacfwd`` of the residual over the
         15 coordinates.  The same G_z to round-off (``tests/test_quasistatic.py``)."""
-        out = None
-        if self.jacobian == "per-ball":
-            out = model.contact.ball_jacobian(model, z, theta, kin, STATE_SCALE, self.inertial)
-        if out is None:
+        kin, balls = data
+        if balls is None:
             return qs_batched.value_and_state_jacobian(self._residual, z, theta, model, kin)
-        g, jac = out
+        g, jac = model.contact.ball_jacobian(model, z, theta, balls, STATE_SCALE,
+                                             self.inertial)
         if model.params.cage_support is CageSupport.BISECTOR:  # as ``residual``
             g = g.at[CAGE].set(z[CAGE])
             jac = jac.at[CAGE].set(jnp.eye(z.shape[-1])[CAGE])
@@ -184,7 +202,7 @@ class QuasiStaticSettings(AbstractSolutionPath):
         models = jax.lax.stop_gradient(models)
         g = self._residual
         if self.batched_engine(models):
-            r, ok, _, z, jac = qs_batched.sweep(models, self, g, _newton_atol(self, models),
+            r, ok, _, z, jac = qs_batched.sweep(models, self, _newton_atol(self, models),
                                                 roots=True)
             return jnp.concatenate([r, r[:, :1]], axis=1), ok, z, jac
 

@@ -275,7 +275,7 @@ def test_per_ball_jacobian_equals_the_dense_one(inertial, support):
     from rzeppa_jax import montecarlo as mc
     from rzeppa_jax.kinematics import make_model
     from rzeppa_jax.quasistatic import residual
-    from rzeppa_jax.state import kinematic_reference, start_guess
+    from rzeppa_jax.state import start_guess
 
     params = rz.JointParams(cage_support=support)
     settings = rz.QuasiStaticSettings(inertial=inertial)
@@ -286,8 +286,9 @@ def test_per_ball_jacobian_equals_the_dense_one(inertial, support):
 
     @jax.jit
     def both(z, theta, model):
-        kin = kinematic_reference(model, theta)
-        per_ball = settings._value_and_state_jacobian(z, theta, model, kin)
+        data = settings._angle_data(model, theta)
+        assert data[1] is not None  # the paper's model has the per-ball Jacobian
+        per_ball = settings._value_and_state_jacobian(z, theta, model, data)
         dense = (residual(z, theta, model, inertial),
                  jax.jacfwd(lambda x: residual(x, theta, model, inertial))(z))
         return per_ball, dense

@@ -74,11 +74,16 @@ class AbstractContactModel(eqx.Module):
         """Where every equilibrium search at input angle ``theta`` starts, in units of
         ``scale`` relative to ``kinematic_reference``."""
 
-    def ball_jacobian(self, model, z, theta, kin, scale, inertial: bool):
-        """The quasi-static residual G and its Jacobian G_z at a fixed angle from per-ball
-        derivatives (``kin`` the kinematic reference at theta, z in units of ``scale``), or
-        None where the model has none (the engine then differentiates the whole residual)."""
+    def ball_angle_data(self, model, theta, kin):
+        """What ``ball_jacobian`` needs at the angle theta that does not depend on the state
+        (``kin`` the kinematic reference there), computed once per solve; None where the
+        model has no per-ball Jacobian (the engine then differentiates the whole residual)."""
         return None
+
+    def ball_jacobian(self, model, z, theta, data, scale, inertial: bool):
+        """The quasi-static residual G and its Jacobian G_z at a fixed angle from per-ball
+        derivatives (``data`` from ``ball_angle_data``, z in units of ``scale``)."""
+        raise NotImplementedError(f"{self.name}: no per-ball Jacobian")
 
     # --- energies and forces -----------------------------------------------------------
     @abc.abstractmethod

@@ -186,8 +186,11 @@ class PaperContact(AbstractContactModel):
     def start_guess(self, model, theta, scale):
         return self.nominal_twist_guess(model.params, scale)
 
-    def ball_jacobian(self, model, z, theta, kin, scale, inertial: bool):
-        return paper_balls.value_and_jacobian(z, theta, model, kin, scale, inertial)
+    def ball_angle_data(self, model, theta, kin):
+        return paper_balls.angle_data(model, theta, kin)
+
+    def ball_jacobian(self, model, z, theta, data, scale, inertial: bool):
+        return paper_balls.value_and_jacobian(z, theta, model, data, scale, inertial)
 
     # ------------------------------------------------------------------ energies, forces
     def potential(self, model, x):
