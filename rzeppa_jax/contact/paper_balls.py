@@ -19,6 +19,9 @@ applied to its columns in closed form: the same G_z as ``jax.jacfwd`` of the res
 round-off (``tests/test_quasistatic.py``), so Newton's iteration is unchanged.
 
 The residual itself comes from the same per-ball evaluation (the primal of those tangents).
+What does not depend on the state (the sines and cosines of the angle, the articulation and
+the grooves' inclinations, the rigid kinematics' ball positions) is computed once per solve
+(``angle_data``); each ball's positions, velocities and generalised forces are written out.
 Everything here mirrors ``paper.PaperContact`` (positions, ``accurate_deflections``,
 ``spring_forces``, ``rayleigh``, ``accelerations``) for one ball, in the quasi-static state of
 ``state.equilibrium_residual``: the coordinates at the rigid kinematics plus a deviation dq,
@@ -39,8 +42,6 @@ from ..kinematics import CAGE, TWIST
 # the paper's coordinates of the half-balls (``paper``'s layout: q[3:9] inner, q[9:15] outer)
 U_IN = slice(3, 9)
 U_OUT = slice(9, 15)
-
-BALL = (TWIST, CAGE.start, CAGE.start + 1)  # the shared coordinates every ball acts on
 
 
 def _rz(cs, v):
