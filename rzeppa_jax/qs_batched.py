@@ -110,7 +110,7 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
     residual's code in the loop; what does not depend on z (``settings._angle_data``: the
     kinematic reference, the per-ball constants) is computed once before it, and G_theta
     once after it, at the last iterate (``settings._angle_rate``)."""
-    kin = jax.vmap(jax.vmap(settings._angle_data, in_axes=(None, 0)))(models, theta)
+    data = jax.vmap(jax.vmap(settings._angle_data, in_axes=(None, 0)))(models, theta)
     val_jac = jax.vmap(jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, None, 0)))
     shape, n = z.shape[:2], z.shape[-1]
     # the first pass only evaluates G and G_z at z (a zero step, accepted): one copy of the
@@ -132,7 +132,7 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
         lhs = a + (mu[..., None] * scale)[..., None] * jnp.eye(n)
         step = jnp.where(primed, -jnp.linalg.solve(lhs, grad[..., None])[..., 0], 0.0)
         zt = z + length[..., None] * step
-        gt, jact = val_jac(zt, theta, models, kin)
+        gt, jact = val_jac(zt, theta, models, data)
         finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
         armijo = jnp.sum(gt**2, axis=-1) <= (1.0 - ARMIJO * length) * jnp.sum(g**2, axis=-1)
         accept = (finite & (armijo | plain) & ~done) | ~primed
