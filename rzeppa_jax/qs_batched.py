@@ -34,6 +34,7 @@ reference is computed once per solve, and G_theta once at its last iterate.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -94,8 +95,9 @@ def _over_batch(fn):
 def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol, atol):
     """Damped Newton (Levenberg-Marquardt direction, backtracking) from z (joints, chains, n)
     at each lane's angle theta (joints, chains), the lanes where ``active`` is false held as
-    converged; returns (z, [G_z | G_theta], converged, passes) (the first pass only
-    evaluates G and its Jacobian at z).
+    converged; returns (z, [G_z | G_theta], converged, passes, lane passes) (the first pass
+    only evaluates G and its Jacobian at z; passes: the batch's, in lockstep; lane passes:
+    each lane's own, those it ran before it converged, (joints, chains)).
 
     Each pass solves (J^T J + mu D) d = -J^T G (D = diag J^T J; mu ~ 0 is Newton's step) and
     evaluates G and its Jacobian at z + length d: accepted if Armijo's test holds (|G|^2
@@ -116,13 +118,14 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
     # the first pass only evaluates G and G_z at z (a zero step, accepted): one copy of the
     # Jacobian's code in the program instead of two (XLA's compile time follows its size)
     state = (z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n), shape + (n, n)),
-             jnp.full(shape, mu0), jnp.ones(shape), ~active, jnp.zeros((), jnp.int32))
+             jnp.full(shape, mu0), jnp.ones(shape), ~active, jnp.zeros((), jnp.int32),
+             jnp.zeros(shape, jnp.int32))
 
     def cond(s):
         return jnp.any(~s[5]) & (s[6] <= max_steps)  # the first pass is no step
 
     def body(s):
-        z, g, jac, mu, length, done, it = s
+        z, g, jac, mu, length, done, it, lane = s
         primed = it > 0
         jt = jnp.swapaxes(jac, -1, -2)
         a = jt @ jac
@@ -152,11 +155,23 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
                                                                           REJECT_DAMPING), mu)))
         length = jnp.where(held | accept | give_up, 1.0, shorter)
         return (keep(zt, z), keep(gt, g), keep(jact, jac), mu, length, done | converged,
-                it + 1)
+                it + 1, lane + (~done).astype(jnp.int32))
 
-    z, _, jac, _, _, done, it = jax.lax.while_loop(cond, body, state)
+    z, _, jac, _, _, done, it, lane = jax.lax.while_loop(cond, body, state)
     g_theta = _over_batch(settings._angle_rate)(z, theta, models)
-    return z, jnp.concatenate([jac, g_theta[..., None]], axis=-1), done, it
+    return z, jnp.concatenate([jac, g_theta[..., None]], axis=-1), done, it, lane
+
+
+class Passes(NamedTuple):
+    """Newton passes of a sweep at each step of its chains (one pass: G and G_z of every
+    lane, then a linear solve per lane).  ``lockstep`` (n / chains,): the passes the batch
+    ran, the slowest lane's count (with its halved retries); ``lanes`` (n / chains, joints,
+    chains): the passes each lane ran before it converged.  Their ratio,
+    ``lockstep.sum() * joints * chains / lanes.sum()``, is the work the batch spends on
+    lanes that have converged and wait (``experiments/flops.py``)."""
+
+    lockstep: jax.Array
+    lanes: jax.Array
 
 
 def angles(settings):
@@ -171,8 +186,8 @@ def sweep(models: Model, settings, atol, roots: bool = False):
     ``QuasiStaticSettings``, whose functions give each pass its G and G_z; ``atol`` Newton's
     tolerance with the contact model's floor, ``quasistatic._newton_atol``): returns the
     irregularity (joints, n), whether every angle of each joint converged (joints,) and the
-    batch's iterations at each step of the chains (n / chains,: lockstep, the slowest's);
-    with ``roots``, also the roots z (joints, n, 15) and [G_z | G_theta] there
+    Newton passes at each step of the chains (``Passes``: the batch's, in lockstep, and each
+    lane's own); with ``roots``, also the roots z (joints, n, 15) and [G_z | G_theta] there
     (joints, n, 15, 16), in angle order, for ``rates_at_roots``."""
     n, c = settings.samples_per_revolution, settings.chains
     theta = angles(settings)
@@ -200,7 +215,7 @@ def sweep(models: Model, settings, atol, roots: bool = False):
             return jnp.any(s[2] < 1.0)
 
         def sub_body(s):
-            z, v, pos, level, ok, its = s[:6]
+            z, v, pos, level, ok, its, lane_its = s[:7]
             active = pos < 1.0
             target = jnp.minimum(pos + 0.5 ** level, 1.0)
             # the first-order predictor (v = 0 at the start); a second-order one, z'' from
@@ -213,7 +228,7 @@ def sweep(models: Model, settings, atol, roots: bool = False):
             # a lane that cannot converge holds the whole chunk in lockstep meanwhile
             fresh = jnp.any(active & (level == 0))
             budget = jnp.where(fresh, cap, max(settings.max_steps // 4, 2))
-            z1, jac, done, it = _solve_angle(settings, models, at, guess, mu0, ~first,
+            z1, jac, done, it, lane = _solve_angle(settings, models, at, guess, mu0, ~first,
                                              active, budget, settings.rtol, atol)
             v1 = -jnp.linalg.solve(jac[..., :-1], jac[..., -1:])[..., 0]
             good = active & done & jnp.all(jnp.isfinite(v1), axis=-1)
@@ -222,18 +237,18 @@ def sweep(models: Model, settings, atol, roots: bool = False):
             out = (jnp.where(moved[..., None], z1, z), jnp.where(moved[..., None], v1, v),
                    jnp.where(good, target, jnp.where(give_up, 1.0, pos)),
                    jnp.where(good, jnp.maximum(level - 1, 0), level + (active & ~good)),
-                   ok & ~give_up, its + it)
+                   ok & ~give_up, its + it, lane_its + lane)
             if roots:  # the Jacobian at the root, for the gradient (rates_at_roots)
-                out = out + (jnp.where(moved[..., None, None], jac, s[6]),)
+                out = out + (jnp.where(moved[..., None, None], jac, s[7]),)
             return out
 
         init = (z, v, jnp.zeros(lanes), jnp.zeros(lanes, jnp.int32), ok,
-                jnp.zeros((), jnp.int32))
+                jnp.zeros((), jnp.int32), jnp.zeros(lanes, jnp.int32))
         if roots:
             init = init + (jnp.zeros(z.shape + (z.shape[-1] + 1,)),)
         s = jax.lax.while_loop(sub_cond, sub_body, init)
-        z1, v1, ok, its = s[0], s[1], s[4], s[5]
-        out = (STATE_SCALE * v1[..., TWIST], its) + ((z1, s[6]) if roots else ())
+        z1, v1, ok = s[0], s[1], s[4]
+        out = (STATE_SCALE * v1[..., TWIST], Passes(s[5], s[6])) + ((z1, s[7]) if roots else ())
         return (z1, v1, ok), out
 
     init = (start, jnp.zeros_like(start), jnp.ones(lanes, bool))

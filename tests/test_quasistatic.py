@@ -304,3 +304,45 @@ def test_per_ball_jacobian_equals_the_dense_one(inertial, support):
 def test_a_wrong_jacobian_setting_is_refused():
     with pytest.raises(ValueError, match="jacobian = 'sparse'; allowed: 'per-ball', 'dense'"):
         rz.QuasiStaticSettings(jacobian="sparse")
+
+
+def test_each_lanes_pass_count_is_its_own_and_lockstep_waits_for_the_slowest():
+    """The sweep's pass counts (``qs_batched.Passes``, what ``experiments/flops.py``'s flop
+    count and its lockstep factor rest on): a lane's Newton iterates do not depend on the
+    other lanes (a converged lane is held), so its passes are the same whichever joint
+    shares its batch -- exactly, they are integers; the batch runs in lockstep, so at each
+    step it runs at least as many passes as its slowest lane, exactly as many where no lane
+    retried in halves (one solve: the while loop stops when the last lane converges).  A
+    counter of the batch's passes instead of the lane's fails the first check, one of
+    nothing the second and third."""
+    from rzeppa_jax import montecarlo as mc
+    from rzeppa_jax import qs_batched
+    from rzeppa_jax.kinematics import make_model
+    from rzeppa_jax.quasistatic import _newton_atol
+
+    params, spec = rz.JointParams(), mc.ToleranceSpec.from_engineering(
+        cage_flatness_mm=0.2, inner_groove_inclination_deg=0.5)
+    settings = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4)
+    xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(3), i)))(
+        jnp.arange(2))
+
+    @jax.jit
+    def passes(xi):
+        models = jax.vmap(lambda x: make_model(params, spec.scale(x), 15 * rz.DEG))(xi)
+        _, ok, p = qs_batched.sweep(models, settings, _newton_atol(settings, models))
+        return ok, p
+
+    ok_a, a = passes(xi)  # joints 1 and 2
+    ok_b, b = passes(jax.tree.map(lambda x: x[jnp.array([0, 0])], xi))  # joint 1 twice
+    assert bool(ok_a.all()) and bool(ok_b.all())
+    lanes_a, lanes_b = np.asarray(a.lanes), np.asarray(b.lanes)  # (steps, joints, chains)
+    np.testing.assert_array_equal(lanes_a[:, 0], lanes_b[:, 0])
+    np.testing.assert_array_equal(lanes_b[:, 0], lanes_b[:, 1])
+    for p, lanes in ((a, lanes_a), (b, lanes_b)):
+        slowest = lanes.max(axis=(1, 2))
+        assert np.all(np.asarray(p.lockstep) >= slowest) and np.all(lanes >= 2)
+    # joint 2 differs from joint 1: the two batches wait for different lanes somewhere
+    assert not np.array_equal(lanes_a[:, 1], lanes_a[:, 0])
+    # where batch b (one joint, no retry: its lockstep count is that of one solve) ran, its
+    # lockstep count is its slowest lane's
+    np.testing.assert_array_equal(np.asarray(b.lockstep)[:1], lanes_b.max(axis=(1, 2))[:1])
