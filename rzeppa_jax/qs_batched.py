@@ -85,6 +85,30 @@ def value_and_state_jacobian(residual, z, theta, model, kin):
     return jax.jacfwd(g, has_aux=True)(z)[::-1]
 
 
+def spd_solve(a, b):
+    """x = a^-1 b for symmetric positive definite a (..., n, n) and b (..., n), by Cholesky's
+    factorisation written out over the n columns (n static), every operation vectorised over
+    the leading axes: at 128 lanes of 15 x 15 measured 0.12-0.19 ms against 0.26-0.37 ms for
+    ``jnp.linalg.solve`` (LAPACK's LU, one call per matrix).  No pivoting: a positive definite
+    matrix needs none (Cholesky is backward stable on it)."""
+    n = a.shape[-1]
+    low = [[None] * n for _ in range(n)]
+    inv = [None] * n
+    for j in range(n):
+        d = a[..., j, j] - sum(low[j][k] ** 2 for k in range(j))
+        inv[j] = 1.0 / jnp.sqrt(d)
+        low[j][j] = d * inv[j]
+        for i in range(j + 1, n):
+            low[i][j] = (a[..., i, j] - sum(low[i][k] * low[j][k] for k in range(j))) * inv[j]
+    y = [None] * n
+    for i in range(n):
+        y[i] = (b[..., i] - sum(low[i][k] * y[k] for k in range(i))) * inv[i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(low[k][i] * x[k] for k in range(i + 1, n))) * inv[i]
+    return jnp.stack(x, axis=-1)
+
+
 def _over_batch(fn):
     """fn(z, theta, model) of one joint and angle -> over joints (axis 0: z, theta, model)
     and chains (axis 1: z, theta): every lane (joint, chain) at its own angle."""
@@ -133,7 +157,7 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
         diag = jnp.diagonal(a, axis1=-2, axis2=-1)
         scale = diag + 1e-12 * jnp.max(diag, axis=-1, keepdims=True) + 1e-300
         lhs = a + (mu[..., None] * scale)[..., None] * jnp.eye(n)
-        step = jnp.where(primed, -jnp.linalg.solve(lhs, grad[..., None])[..., 0], 0.0)
+        step = jnp.where(primed, -spd_solve(lhs, grad), 0.0)
         zt = z + length[..., None] * step
         gt, jact = val_jac(zt, theta, models, data)
         finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
