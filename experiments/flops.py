@@ -9,12 +9,13 @@ the optimised program, transcendentals such as sqrt, sin and cos counted apart) 
 one lane (one joint, one chain) at one angle, split as the engine runs it:
 
 - a Newton pass (``QuasiStaticSettings._value_and_state_jacobian``: G and G_z from per-ball
-  derivatives; then the Levenberg-Marquardt normal equations and their solve);
+  derivatives; then the Levenberg-Marquardt normal equations and their Cholesky solve,
+  ``qs_batched.spd_solve``, written out and so counted by XLA);
 - once per angle: the angle data (kinematic reference, per-ball constants), G_theta at the
   root and the path rate z' = -G_z^{-1} G_theta.
 
-XLA counts a LAPACK call (the 15 x 15 LU factorisation of ``jnp.linalg.solve``) as no flops;
-it is added as 2/3 n^3 + 2 n^2 per solve (LU and the two triangular solves, one right-hand
+XLA counts a LAPACK call (the path rate's 15 x 15 LU factorisation, ``jnp.linalg.solve``) as
+no flops; it is added as 2/3 n^3 + 2 n^2 (LU and the two triangular solves, one right-hand
 side).  Those counts times the passes the sweep ran (``qs_batched.Passes``) give two figures
 per joint: the useful flops (each lane's passes until it converged) and the executed ones
 (the batch iterates in lockstep: a converged lane is held, its arithmetic done and
@@ -67,15 +68,15 @@ def lane_costs(settings, model, theta):
     z = start_guess(model, theta)
     data = settings._angle_data(model, theta)
 
-    def direction(g, jac):  # as qs_batched._solve_angle's pass, LAPACK's LU added below
+    def direction(g, jac):  # as qs_batched._solve_angle's pass
         a = jac.T @ jac
         diag = jnp.diagonal(a)
         scale = diag + 1e-12 * jnp.max(diag) + 1e-300
-        return -jnp.linalg.solve(a + 1e-12 * jnp.diag(scale), jac.T @ g)
+        return -qs_batched.spd_solve(a + 1e-12 * jnp.diag(scale), jac.T @ g)
 
     g, jac = settings._value_and_state_jacobian(z, theta, model, data)
     per_pass = (xla_flops(settings._value_and_state_jacobian, z, theta, model, data)
-                + xla_flops(direction, g, jac) + lu_flops())
+                + xla_flops(direction, g, jac))
     per_angle = (xla_flops(settings._angle_data, model, theta)
                  + xla_flops(settings._angle_rate, z, theta, model)
                  + xla_flops(lambda j, b: jnp.linalg.solve(j, b), jac, g) + lu_flops())
@@ -148,8 +149,8 @@ def main():
     cores = os.cpu_count()
     print(f"quasi-static sweep, {n} angles in {chains} chains, {args.beta:g} deg, the paper's "
           f"tolerances, a chunk of {args.chunk} joints ({int(np.sum(ok))} converged)")
-    print(f"  one lane, XLA's count: a Newton pass {per_pass / 1e3:.1f} kflop (LU "
-          f"{lu_flops() / 1e3:.2f} of it), once per angle {per_angle / 1e3:.1f} kflop")
+    print(f"  one lane, XLA's count: a Newton pass {per_pass / 1e3:.1f} kflop, once per angle "
+          f"{per_angle / 1e3:.1f} kflop (LAPACK's LU {lu_flops() / 1e3:.2f} of it)")
     print(f"  passes per joint: useful {lanes.sum() / args.chunk:.0f} (mean per lane and angle "
           f"{lanes.sum() / lanes.size:.2f}), executed {lockstep * chains} (lockstep "
           f"{lockstep} per chain; {lockstep * chains * args.chunk / lanes.sum():.2f}x)")
