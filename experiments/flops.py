@@ -68,15 +68,19 @@ def lane_costs(settings, model, theta):
     z = start_guess(model, theta)
     data = settings._angle_data(model, theta)
 
-    def direction(g, jac):  # as qs_batched._solve_angle's pass
+    def normal_equations(g, jac):  # as qs_batched._solve_angle's pass
         a = jac.T @ jac
         diag = jnp.diagonal(a)
         scale = diag + 1e-12 * jnp.max(diag) + 1e-300
-        return -qs_batched.spd_solve(a + 1e-12 * jnp.diag(scale), jac.T @ g)
+        return a + 1e-12 * jnp.diag(scale), jac.T @ g
 
     g, jac = settings._value_and_state_jacobian(z, theta, model, data)
+    lhs, rhs = normal_equations(g, jac)
+    # each part counted alone: XLA's count of the last two in one function is 73k a lane at
+    # 128 lanes (measured; an optimisation barrier between them changes neither that count
+    # nor the time), an artefact of how it counts the fused program, not arithmetic done
     per_pass = (xla_flops(settings._value_and_state_jacobian, z, theta, model, data)
-                + xla_flops(direction, g, jac))
+                + xla_flops(normal_equations, g, jac) + xla_flops(qs_batched.spd_solve, lhs, rhs))
     per_angle = (xla_flops(settings._angle_data, model, theta)
                  + xla_flops(settings._angle_rate, z, theta, model)
                  + xla_flops(lambda j, b: jnp.linalg.solve(j, b), jac, g) + lu_flops())
