@@ -524,7 +524,8 @@ def two_process_run(tmp_path_factory):
     return out
 
 
-@pytest.mark.slow  # stage 2: two processes compile the two-process program (~2 min cold)
+# default suite (issue 22 asks it there): the two processes compile their chunk program
+# side by side, 47 s cold for this test and 36 s for the next one (2026-12-21, empty cache)
 def test_two_processes_give_one_processs_numbers(two_process_run, spec, params, mc_reference):
     """Two processes (one CPU device each, one global mesh) give each sample's metrics of one
     process: the errors depend only on (seed, index), bit for bit, and each solve only on its
@@ -549,7 +550,6 @@ def test_two_processes_give_one_processs_numbers(two_process_run, spec, params, 
         np.testing.assert_allclose(got["ci"], v["ci"], rtol=1e-12, err_msg=k)
 
 
-@pytest.mark.slow  # stage 2: two processes compile the two-process program (~2 min cold)
 def test_a_killed_process_stops_the_other_with_a_message_and_resume_completes(
         two_process_run, tmp_path):
     """Process 1 SIGKILLed midway: process 0 does not hang, it exits 1 within a bounded time
