@@ -253,7 +253,7 @@ def sweep(models: Model, settings, atol, roots: bool = False):
             fresh = jnp.any(active & (level == 0))
             budget = jnp.where(fresh, cap, max(settings.max_steps // 4, 2))
             z1, jac, done, it, lane = _solve_angle(settings, models, at, guess, mu0, ~first,
-                                             active, budget, settings.rtol, atol)
+                                                   active, budget, settings.rtol, atol)
             v1 = -jnp.linalg.solve(jac[..., :-1], jac[..., -1:])[..., 0]
             good = active & done & jnp.all(jnp.isfinite(v1), axis=-1)
             give_up = active & ~good & (level >= top)
