@@ -68,11 +68,8 @@ def lane_costs(settings, model, theta):
     z = start_guess(model, theta)
     data = settings._angle_data(model, theta)
 
-    def normal_equations(g, jac):  # as qs_batched._solve_angle's pass
-        a = jac.T @ jac
-        diag = jnp.diagonal(a)
-        scale = diag + 1e-12 * jnp.max(diag) + 1e-300
-        return a + 1e-12 * jnp.diag(scale), jac.T @ g
+    def normal_equations(g, jac):  # the pass's, at Newton's damping
+        return qs_batched.normal_equations(g, jac, jnp.asarray(qs_batched.NEWTON_DAMPING))
 
     g, jac = settings._value_and_state_jacobian(z, theta, model, data)
     lhs, rhs = normal_equations(g, jac)

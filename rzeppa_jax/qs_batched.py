@@ -85,6 +85,18 @@ def value_and_state_jacobian(residual, z, theta, model, kin):
     return jax.jacfwd(g, has_aux=True)(z)[::-1]
 
 
+def normal_equations(g, jac, mu):
+    """Levenberg-Marquardt's system (J^T J + mu D, J^T G) over the leading (lane) axes, D =
+    diag(J^T J) (Marquardt's scaling) floored at 1e-12 of its largest entry: positive
+    definite for any finite J and mu > 0, so ``spd_solve`` applies."""
+    jt = jnp.swapaxes(jac, -1, -2)
+    a = jt @ jac
+    grad = jnp.einsum("...ij,...j->...i", jt, g)
+    diag = jnp.diagonal(a, axis1=-2, axis2=-1)
+    scale = diag + 1e-12 * jnp.max(diag, axis=-1, keepdims=True) + 1e-300
+    return a + (mu[..., None] * scale)[..., None] * jnp.eye(a.shape[-1]), grad
+
+
 def spd_solve(a, b):
     """x = a^-1 b for symmetric positive definite a (..., n, n) and b (..., n), by Cholesky's
     factorisation written out over the n columns (n static), every operation vectorised over
@@ -92,12 +104,11 @@ def spd_solve(a, b):
     ``jnp.linalg.solve`` (LAPACK's LU, one call per matrix).  No pivoting: a positive definite
     matrix needs none (Cholesky is backward stable on it)."""
     n = a.shape[-1]
-    low = [[None] * n for _ in range(n)]
+    low = [[None] * n for _ in range(n)]  # the strict lower triangle (the diagonal is 1 / inv)
     inv = [None] * n
     for j in range(n):
         d = a[..., j, j] - sum(low[j][k] ** 2 for k in range(j))
         inv[j] = 1.0 / jnp.sqrt(d)
-        low[j][j] = d * inv[j]
         for i in range(j + 1, n):
             low[i][j] = (a[..., i, j] - sum(low[i][k] * low[j][k] for k in range(j))) * inv[j]
     y = [None] * n
@@ -151,13 +162,7 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
     def body(s):
         z, g, jac, mu, length, done, it, lane = s
         primed = it > 0
-        jt = jnp.swapaxes(jac, -1, -2)
-        a = jt @ jac
-        grad = jnp.einsum("...ij,...j->...i", jt, g)
-        diag = jnp.diagonal(a, axis1=-2, axis2=-1)
-        scale = diag + 1e-12 * jnp.max(diag, axis=-1, keepdims=True) + 1e-300
-        lhs = a + (mu[..., None] * scale)[..., None] * jnp.eye(n)
-        step = jnp.where(primed, -spd_solve(lhs, grad), 0.0)
+        step = jnp.where(primed, -spd_solve(*normal_equations(g, jac, mu)), 0.0)
         zt = z + length[..., None] * step
         gt, jact = val_jac(zt, theta, models, data)
         finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)

@@ -56,6 +56,11 @@ def _ry(cs, v):
     return jnp.stack([c * v[0] + s * v[2], v[1], c * v[2] - s * v[0]])
 
 
+def _ez_cross(v):
+    """e_z x v written out."""
+    return jnp.stack([-v[1], v[0], 0.0 * v[0]])
+
+
 def _half(a):
     """(sin a, cos a, cos a - 1) from the half angle (one sine and cosine, no cancellation)."""
     sh, ch = jnp.sin(0.5 * a), jnp.cos(0.5 * a)
@@ -148,8 +153,7 @@ def _ball_terms(y, b, lane, model, inertial):
     x_in, x_in_u = _rz(rz_t, p_in), _rz(rz_t, t_in)
     w = _rz(rz_tp, p_out)
     x_out = _ry(ry_b, w)
-    ez_w = jnp.stack([-w[1], w[0], 0.0 * w[0]])  # e_z x w
-    x_out_phi = _ry(ry_b, ez_w)
+    x_out_phi = _ry(ry_b, _ez_cross(w))
     x_out_u = _ry(ry_b, _rz(rz_tp, t_out))
     m, m_t0, m_t1, dm = _cage(lane["ry_half"], y[1], y[2])
     twist_off = jnp.stack([c1 * p_out[0] - s1 * p_out[1], s1 * p_out[0] + c1 * p_out[1],
@@ -163,7 +167,7 @@ def _ball_terms(y, b, lane, model, inertial):
     if inertial:
         # dampers at the rigid kinematics' velocity (paper.rayleigh's gradient in the
         # velocities): v = omega e_z x x + (dx/du) u_dot, the cage tilt at rest (m_dot = 0)
-        v_in = omega * jnp.stack([-x_in[1], x_in[0], 0.0 * x_in[0]]) + x_in_u * b["ud_in"]
+        v_in = omega * _ez_cross(x_in) + x_in_u * b["ud_in"]
         v_out = omega * x_out_phi + x_out_u * b["ud_out"]
         sep = x_out - x_in
         norm = jnp.sqrt(jnp.sum(sep * sep) + RATE_EPS**2)
