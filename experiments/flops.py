@@ -19,8 +19,10 @@ no flops; it is added as 2/3 n^3 + 2 n^2 (LU and the two triangular solves, one 
 side).  Those counts times the passes the sweep ran (``qs_batched.Passes``) give two figures
 per joint: the useful flops (each lane's passes until it converged) and the executed ones
 (the batch iterates in lockstep: a converged lane is held, its arithmetic done and
-discarded, until the slowest lane of the batch converges).  Halved retries are in the passes,
-not in the per-angle term (rare: none in most chunks of the paper's tolerances).
+discarded, while more than a quarter of the lanes run; the lanes left then iterate in a
+batch of that quarter, ``qs_batched.compact_size``, until the slowest converges).  Halved
+retries are in the passes, not in the per-angle term (rare: none in most chunks of the
+paper's tolerances).
 
 The peak is measured, not taken from a data sheet: numpy's float64 matrix product (OpenBLAS
 dgemm, 2000 x 2000, the best rate this machine's cores give in practice) with one thread (a
@@ -139,11 +141,14 @@ def main():
     wall = statistics.median(times)
     lockstep = int(np.sum(passes.lockstep))
     lanes = np.asarray(passes.lanes)  # (steps, joints, chains)
+    # lane-passes computed: the whole batch's passes, and the compacted batch's
+    small = qs_batched.compact_size(args.chunk * chains)
+    computed = (lockstep * args.chunk * chains + int(np.sum(passes.compact)) * small) / args.chunk
 
     model = make_model(params, spec.scale(jax.tree.map(lambda a: a[0], xi)), beta)
     per_pass, per_angle = lane_costs(settings, model, jnp.asarray(0.3))
     useful = (lanes.sum() / args.chunk) * per_pass + n * per_angle
-    executed = lockstep * chains * per_pass + n * per_angle
+    executed = computed * per_pass + n * per_angle
     rate = executed * args.chunk / wall
 
     one, every = dgemm_peak(1), dgemm_peak(None)
@@ -153,8 +158,9 @@ def main():
     print(f"  one lane, XLA's count: a Newton pass {per_pass / 1e3:.1f} kflop, once per angle "
           f"{per_angle / 1e3:.1f} kflop (LAPACK's LU {lu_flops() / 1e3:.2f} of it)")
     print(f"  passes per joint: useful {lanes.sum() / args.chunk:.0f} (mean per lane and angle "
-          f"{lanes.sum() / lanes.size:.2f}), executed {lockstep * chains} (lockstep "
-          f"{lockstep} per chain; {lockstep * chains * args.chunk / lanes.sum():.2f}x)")
+          f"{lanes.sum() / lanes.size:.2f}), executed {computed:.0f} ({lockstep} passes of "
+          f"the whole batch and {int(np.sum(passes.compact))} of {small} lanes per chain "
+          f"step sequence; {computed * args.chunk / lanes.sum():.2f}x)")
     print(f"  flops per sweep (one joint): useful {useful / 1e6:.1f} Mflop, executed "
           f"{executed / 1e6:.1f} Mflop")
     print(f"  chunk: {wall:.3f} s median of {args.repeats} (cpu / wall "

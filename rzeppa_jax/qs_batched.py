@@ -19,9 +19,10 @@ taken, as the per-joint engine iterates; see ``_solve_angle`` for why).  Where p
 fails along the continuation (it may, where a ball unloads and the path turns sharply), that
 chain of that joint tries again from its last root in half the angle step, down to
 2^-``MAX_HALVINGS`` of it, growing the step again after each success: measured on 160 joints
-of the inclination population (15 deg), failures before the fallback 6 -> 2.  The joints of
-a batch iterate in lockstep (a joint that has converged is held); each joint reports whether
-every angle converged.
+of the inclination population (15 deg), failures before the fallback 6 -> 2.  The lanes
+(joint, chain) of a batch iterate in lockstep (a lane that has converged is held) while more
+than a quarter of them run, and the slow ones left then in a compacted batch of that quarter
+(``_solve_angle``); each joint reports whether every angle converged.
 
 The equations are the package's own (``quasistatic.residual``): the same roots as the
 per-joint engine, to its tolerance.  z' comes from the implicit function theorem with the
@@ -58,6 +59,12 @@ MIN_LENGTH = 0.1
 # a failed continuation step is tried again in halves, down to 2^-MAX_HALVINGS of it
 MAX_HALVINGS = 4
 ARMIJO = 1e-4
+# Newton's iteration also ends where the error bound of a contraction falls below this
+# fraction of the tolerance (``_solve_angle``)
+CONTRACTION = 0.1
+# the lanes of a batch iterate together while more than this fraction of them still run,
+# the rest gathered into a batch that small (``_solve_angle``)
+COMPACT = 0.25
 
 
 def value_and_jacobian(residual, z, theta, model):
@@ -130,9 +137,10 @@ def _over_batch(fn):
 def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol, atol):
     """Damped Newton (Levenberg-Marquardt direction, backtracking) from z (joints, chains, n)
     at each lane's angle theta (joints, chains), the lanes where ``active`` is false held as
-    converged; returns (z, [G_z | G_theta], converged, passes, lane passes) (the first pass
-    only evaluates G and its Jacobian at z; passes: the batch's, in lockstep; lane passes:
-    each lane's own, those it ran before it converged, (joints, chains)).
+    converged; returns (z, [G_z | G_theta], converged, passes, lane passes) (each lane's
+    first pass only evaluates G and its Jacobian at z; passes: (the batch's full-width
+    passes, the compacted passes, below); lane passes: each lane's own, those it ran before
+    it converged, (joints, chains); a lane runs at most ``max_steps`` + 1 passes).
 
     Each pass solves (J^T J + mu D) d = -J^T G (D = diag J^T J; mu ~ 0 is Newton's step) and
     evaluates G and its Jacobian at z + length d: accepted if Armijo's test holds (|G|^2
@@ -146,61 +154,125 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
     of G and G_z per pass (``settings._value_and_state_jacobian``), the only copy of the
     residual's code in the loop; what does not depend on z (``settings._angle_data``: the
     kinematic reference, the per-ball constants) is computed once before it, and G_theta
-    once after it, at the last iterate (``settings._angle_rate``)."""
+    once after it, at the last iterate (``settings._angle_rate``).
+
+    The lanes iterate together while more than ``COMPACT`` of them (a fraction) still run;
+    then the ones left are gathered into a batch that small and iterated there (again until
+    each converges or spends its passes; more rounds if more were left), so that the few
+    slow lanes of a batch (where a ball unloads) no longer hold every lane's arithmetic."""
     data = jax.vmap(jax.vmap(settings._angle_data, in_axes=(None, 0)))(models, theta)
-    val_jac = jax.vmap(jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, None, 0)))
     shape, n = z.shape[:2], z.shape[-1]
-    # the first pass only evaluates G and G_z at z (a zero step, accepted): one copy of the
-    # Jacobian's code in the program instead of two (XLA's compile time follows its size)
+    size = shape[0] * shape[1]
+    small = compact_size(size)
     state = (z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n), shape + (n, n)),
-             jnp.full(shape, mu0), jnp.ones(shape), ~active, jnp.zeros((), jnp.int32),
-             jnp.zeros(shape, jnp.int32))
+             jnp.full(shape, mu0), jnp.ones(shape), ~active, jnp.zeros(shape, jnp.int32),
+             jnp.full(shape, jnp.inf))
 
-    def cond(s):
-        return jnp.any(~s[5]) & (s[6] <= max_steps)  # the first pass is no step
+    def live(s):  # the lanes still iterating
+        return ~s[5] & (s[6] <= max_steps)
 
-    def body(s):
-        z, g, jac, mu, length, done, it, lane = s
-        primed = it > 0
-        step = jnp.where(primed, -spd_solve(*normal_equations(g, jac, mu)), 0.0)
-        zt = z + length[..., None] * step
-        gt, jact = val_jac(zt, theta, models, data)
-        finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
-        armijo = jnp.sum(gt**2, axis=-1) <= (1.0 - ARMIJO * length) * jnp.sum(g**2, axis=-1)
-        accept = (finite & (armijo | plain) & ~done) | ~primed
-        # Newton's test (optimistix's Cauchy termination): a small step and a small change
-        # of the residual; a proposed full step already below tolerance ends it too (at the
-        # round-off floor of G no step lowers it)
-        small_z = jnp.max(jnp.abs(step) / (atol + rtol * jnp.abs(z)), axis=-1) < 1
-        small_g = jnp.max(jnp.abs(gt - g) / (atol + rtol * jnp.abs(g)), axis=-1) < 1
-        converged = primed & small_z & ((accept & small_g) | ~accept) & ~done
-        keep = lambda new, old: jnp.where(  # noqa: E731
-            accept.reshape(accept.shape + (1,) * (new.ndim - accept.ndim)), new, old)
-        held = ~primed | done
-        shorter = length / 2.0
-        give_up = ~accept & (shorter < MIN_LENGTH)
-        mu = jnp.where(held, mu, jnp.where(accept & (length == 1.0), mu / 3.0,
-                                           jnp.where(give_up, jnp.maximum(4.0 * mu,
-                                                                          REJECT_DAMPING), mu)))
-        length = jnp.where(held | accept | give_up, 1.0, shorter)
-        return (keep(zt, z), keep(gt, g), keep(jact, jac), mu, length, done | converged,
-                it + 1, lane + (~done).astype(jnp.int32))
+    def body(evaluate):
+        def step(s):
+            z, g, jac, mu, length, done, lane, last = s
+            running = live(s)
+            primed = lane > 0  # a lane's first pass is no step
+            step = jnp.where(primed[..., None], -spd_solve(*normal_equations(g, jac, mu)),
+                             0.0)
+            zt = z + length[..., None] * step
+            gt, jact = evaluate(zt)
+            finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
+            armijo = (jnp.sum(gt**2, axis=-1)
+                      <= (1.0 - ARMIJO * length) * jnp.sum(g**2, axis=-1))
+            accept = (finite & (armijo | plain) & running) | (~primed & running)
+            # Newton's test (optimistix's Cauchy termination): a small step and a small
+            # change of the residual; a proposed full step already below tolerance ends it
+            # too (at the round-off floor of G no step lowers it).  Or, after two full
+            # steps, the error bound of a contraction (Hairer and Wanner's test for the
+            # simplified Newton iteration of implicit Runge-Kutta methods): the last step
+            # shrank the one before by rate < 1/2, so what remains of the error is at most
+            # rate / (1 - rate) of it; below CONTRACTION of the tolerance, and G itself
+            # below atol, the iterate is the root: quadratic convergence put the step after
+            # a step of size tol near tol^2, a pass that only confirmed it
+            size_z = jnp.max(jnp.abs(step) / (atol + rtol * jnp.abs(z)), axis=-1)
+            small_g = jnp.max(jnp.abs(gt - g) / (atol + rtol * jnp.abs(g)), axis=-1) < 1
+            full = accept & (length == 1.0) & primed
+            rate = size_z / last
+            contracted = (full & (rate < 0.5) & (rate / (1.0 - rate) * size_z < CONTRACTION)
+                          & (jnp.max(jnp.abs(gt), axis=-1) < atol))
+            converged = (primed & running
+                         & (((size_z < 1) & ((accept & small_g) | ~accept)) | contracted))
+            keep = lambda new, old: jnp.where(  # noqa: E731
+                accept.reshape(accept.shape + (1,) * (new.ndim - accept.ndim)), new, old)
+            held = ~primed | ~running
+            shorter = length / 2.0
+            give_up = ~accept & (shorter < MIN_LENGTH)
+            mu = jnp.where(held, mu, jnp.where(
+                accept & (length == 1.0), mu / 3.0,
+                jnp.where(give_up, jnp.maximum(4.0 * mu, REJECT_DAMPING), mu)))
+            length = jnp.where(held | accept | give_up, 1.0, shorter)
+            last = jnp.where(full, size_z, jnp.where(running & primed, jnp.inf, last))
+            return (keep(zt, z), keep(gt, g), keep(jact, jac), mu, length, done | converged,
+                    lane + running.astype(jnp.int32), last)
+        return step
 
-    z, _, jac, _, _, done, it, lane = jax.lax.while_loop(cond, body, state)
+    # the whole batch while many lanes run
+    val_jac = jax.vmap(jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, None, 0)))
+    whole = body(lambda zt: val_jac(zt, theta, models, data))
+
+    def whole_body(c):
+        return whole(c[0]), c[1] + 1
+
+    state, full_passes = jax.lax.while_loop(
+        lambda c: jnp.sum(live(c[0])) > small, whole_body, (state, jnp.zeros((), jnp.int32)))
+
+    # then the lanes left, ``small`` at a time
+    flat = lambda x: x.reshape((size,) + x.shape[2:])  # noqa: E731
+    theta_f = flat(theta)
+    data_f = jax.tree.map(flat, data)
+    joint = jnp.arange(size) // shape[1]
+    val_jac_f = jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, 0, 0))
+
+    def round_(c):
+        st, passes = c
+        st_f = jax.tree.map(flat, st)
+        pick = jnp.argsort(~live(st_f), stable=True)[:small]  # live lanes first
+        sub = jax.tree.map(lambda x: x[pick], st_f)
+        sub_models = jax.tree.map(lambda x: x[joint[pick]], models)
+        sub_data = jax.tree.map(lambda x: x[pick], data_f)
+        part = body(lambda zt: val_jac_f(zt, theta_f[pick], sub_models, sub_data))
+        sub, k = jax.lax.while_loop(lambda c: jnp.any(live(c[0])),
+                                    lambda c: (part(c[0]), c[1] + 1),
+                                    (sub, jnp.zeros((), jnp.int32)))
+        st_f = jax.tree.map(lambda x, y: x.at[pick].set(y), st_f, sub)
+        return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), st_f), passes + k
+
+    state, compact_passes = jax.lax.while_loop(lambda c: jnp.any(live(c[0])), round_,
+                                               (state, jnp.zeros((), jnp.int32)))
+    z, _, jac, _, _, done, lane, _ = state
     g_theta = _over_batch(settings._angle_rate)(z, theta, models)
-    return z, jnp.concatenate([jac, g_theta[..., None]], axis=-1), done, it, lane
+    return (z, jnp.concatenate([jac, g_theta[..., None]], axis=-1), done,
+            (full_passes, compact_passes), lane)
 
 
 class Passes(NamedTuple):
     """Newton passes of a sweep at each step of its chains (one pass: G and G_z of every
-    lane, then a linear solve per lane).  ``lockstep`` (n / chains,): the passes the batch
-    ran, the slowest lane's count (with its halved retries); ``lanes`` (n / chains, joints,
-    chains): the passes each lane ran before it converged.  Their ratio,
-    ``lockstep.sum() * joints * chains / lanes.sum()``, is the work the batch spends on
-    lanes that have converged and wait (``experiments/flops.py``)."""
+    lane it holds, then a linear solve per lane), with its halved retries.  ``lockstep``
+    (n / chains,): the passes over the whole batch (every lane computed, the converged ones
+    held); ``compact`` (n / chains,): the passes over the compacted batch of
+    ``compact_size(joints * chains)`` lanes (``_solve_angle``); ``lanes`` (n / chains,
+    joints, chains): the passes each lane ran before it converged.  The lanes computed,
+    ``lockstep.sum() * joints * chains + compact.sum() * compact_size``, over
+    ``lanes.sum()`` is the work the batch spends on lanes that wait
+    (``experiments/flops.py``)."""
 
     lockstep: jax.Array
+    compact: jax.Array
     lanes: jax.Array
+
+
+def compact_size(lanes: int) -> int:
+    """The compacted batch's lanes, for a batch of ``lanes`` (``_solve_angle``)."""
+    return max(1, int(COMPACT * lanes))
 
 
 def angles(settings):
@@ -215,9 +287,9 @@ def sweep(models: Model, settings, atol, roots: bool = False):
     ``QuasiStaticSettings``, whose functions give each pass its G and G_z; ``atol`` Newton's
     tolerance with the contact model's floor, ``quasistatic._newton_atol``): returns the
     irregularity (joints, n), whether every angle of each joint converged (joints,) and the
-    Newton passes at each step of the chains (``Passes``: the batch's, in lockstep, and each
-    lane's own); with ``roots``, also the roots z (joints, n, 15) and [G_z | G_theta] there
-    (joints, n, 15, 16), in angle order, for ``rates_at_roots``."""
+    Newton passes at each step of the chains (``Passes``: the whole batch's, the compacted
+    batch's, and each lane's own); with ``roots``, also the roots z (joints, n, 15) and
+    [G_z | G_theta] there (joints, n, 15, 16), in angle order, for ``rates_at_roots``."""
     n, c = settings.samples_per_revolution, settings.chains
     theta = angles(settings)
     hints = models.contact.hints
@@ -254,7 +326,7 @@ def sweep(models: Model, settings, atol, roots: bool = False):
             # the grid angle itself at the end of the interval (not theta0 + span: round-off)
             at = jnp.where(target == 1.0, theta[:, j], theta0 + target * span)
             # a retry's budget is a quarter of the step's: it starts from a root, half as far;
-            # a lane that cannot converge holds the whole chunk in lockstep meanwhile
+            # a lane that cannot converge holds the compacted batch meanwhile
             fresh = jnp.any(active & (level == 0))
             budget = jnp.where(fresh, cap, max(settings.max_steps // 4, 2))
             z1, jac, done, it, lane = _solve_angle(settings, models, at, guess, mu0, ~first,
@@ -266,18 +338,18 @@ def sweep(models: Model, settings, atol, roots: bool = False):
             out = (jnp.where(moved[..., None], z1, z), jnp.where(moved[..., None], v1, v),
                    jnp.where(good, target, jnp.where(give_up, 1.0, pos)),
                    jnp.where(good, jnp.maximum(level - 1, 0), level + (active & ~good)),
-                   ok & ~give_up, its + it, lane_its + lane)
+                   ok & ~give_up, (its[0] + it[0], its[1] + it[1]), lane_its + lane)
             if roots:  # the Jacobian at the root, for the gradient (rates_at_roots)
                 out = out + (jnp.where(moved[..., None, None], jac, s[7]),)
             return out
 
         init = (z, v, jnp.zeros(lanes), jnp.zeros(lanes, jnp.int32), ok,
-                jnp.zeros((), jnp.int32), jnp.zeros(lanes, jnp.int32))
+                (jnp.zeros((), jnp.int32),) * 2, jnp.zeros(lanes, jnp.int32))
         if roots:
             init = init + (jnp.zeros(z.shape + (z.shape[-1] + 1,)),)
         s = jax.lax.while_loop(sub_cond, sub_body, init)
         z1, v1, ok = s[0], s[1], s[4]
-        out = (STATE_SCALE * v1[..., TWIST], Passes(s[5], s[6])) + ((z1, s[7]) if roots else ())
+        out = (STATE_SCALE * v1[..., TWIST], Passes(*s[5], s[6])) + ((z1, s[7]) if roots else ())
         return (z1, v1, ok), out
 
     init = (start, jnp.zeros_like(start), jnp.ones(lanes, bool))

@@ -306,15 +306,17 @@ def test_a_wrong_jacobian_setting_is_refused():
         rz.QuasiStaticSettings(jacobian="sparse")
 
 
-def test_each_lanes_pass_count_is_its_own_and_lockstep_waits_for_the_slowest():
+def test_each_lanes_pass_count_is_its_own_and_the_slow_lanes_finish_compacted():
     """The sweep's pass counts (``qs_batched.Passes``, what ``experiments/flops.py``'s flop
     count and its lockstep factor rest on): a lane's Newton iterates do not depend on the
-    other lanes (a converged lane is held), so its passes are the same whichever joint
-    shares its batch -- exactly, they are integers; the batch runs in lockstep, so at each
-    step it runs at least as many passes as its slowest lane, exactly as many where no lane
-    retried in halves (one solve: the while loop stops when the last lane converges).  A
-    counter of the batch's passes instead of the lane's fails the first check, one of
-    nothing the second and third."""
+    other lanes (a converged lane is held, a compacted one iterates as it would have in the
+    whole batch), so its passes are the same whichever joint shares its batch -- exactly,
+    they are integers.  The whole batch's passes and the compacted batch's together are at
+    least the slowest lane's, exactly as many where no lane retried in halves and one
+    compacted round took the lanes left (one solve: each loop stops when its last lane
+    converges); and the compaction ran: the whole batch stopped before its slowest lane
+    converged.  A counter of the batch's passes instead of the lane's fails the first
+    check, one of nothing the second and third, a sweep without compaction the last."""
     from rzeppa_jax import montecarlo as mc
     from rzeppa_jax import qs_batched
     from rzeppa_jax.kinematics import make_model
@@ -340,9 +342,14 @@ def test_each_lanes_pass_count_is_its_own_and_lockstep_waits_for_the_slowest():
     np.testing.assert_array_equal(lanes_b[:, 0], lanes_b[:, 1])
     for p, lanes in ((a, lanes_a), (b, lanes_b)):
         slowest = lanes.max(axis=(1, 2))
-        assert np.all(np.asarray(p.lockstep) >= slowest) and np.all(lanes >= 2)
+        both = np.asarray(p.lockstep) + np.asarray(p.compact)
+        assert np.all(both >= slowest) and np.all(lanes >= 2)
     # joint 2 differs from joint 1: the two batches wait for different lanes somewhere
     assert not np.array_equal(lanes_a[:, 1], lanes_a[:, 0])
-    # where batch b (one joint, no retry: its lockstep count is that of one solve) ran, its
-    # lockstep count is its slowest lane's
-    np.testing.assert_array_equal(np.asarray(b.lockstep)[:1], lanes_b.max(axis=(1, 2))[:1])
+    # the start of each batch (no retry there; 8 lanes, compacted into 2 once at most 2 run,
+    # one round then) ran its slowest lane's passes
+    assert qs_batched.compact_size(8) == 2
+    for p, lanes in ((a, lanes_a), (b, lanes_b)):
+        assert int(p.lockstep[0]) + int(p.compact[0]) == lanes[0].max()
+    # and somewhere the whole batch stopped before its slowest lane converged
+    assert np.any(np.asarray(a.lockstep) < lanes_a.max(axis=(1, 2)))
