@@ -353,3 +353,38 @@ def test_each_lanes_pass_count_is_its_own_and_the_slow_lanes_finish_compacted():
         assert int(p.lockstep[0]) + int(p.compact[0]) == lanes[0].max()
     # and somewhere the whole batch stopped before its slowest lane converged
     assert np.any(np.asarray(a.lockstep) < lanes_a.max(axis=(1, 2)))
+
+
+def test_newtons_contraction_test_ends_earlier_at_the_same_roots(monkeypatch):
+    """The batched engine's Newton iteration also stops where the error bound of a
+    contraction (``qs_batched.CONTRACTION`` of the tolerance) holds: against the step test
+    alone (CONTRACTION = 0 never holds), the same irregularity to 1e-10 of its
+    peak-to-peak (both stop within the tolerance, 1e-8 urad, of the root, where round-off of
+    G already moves r by ~1e-12 relative), in fewer passes: the step test needs one pass
+    after a step of about the tolerance's size only to confirm it, and the contraction test
+    drops it wherever the step before contracted, at most of a lane's angles (asserted: at
+    a third of them at least; 0 if the test never fires)."""
+    from rzeppa_jax import montecarlo as mc
+    from rzeppa_jax import qs_batched
+    from rzeppa_jax.kinematics import make_model
+    from rzeppa_jax.quasistatic import _newton_atol
+
+    params, spec = rz.JointParams(), mc.ToleranceSpec.paper()
+    settings = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4)
+    xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(5), i)))(
+        jnp.arange(2))
+
+    def sweep():  # a new function each time: jax.jit caches the trace of a function
+        def run(xi):
+            models = jax.vmap(lambda x: make_model(params, spec.scale(x), 15 * rz.DEG))(xi)
+            return qs_batched.sweep(models, settings, _newton_atol(settings, models))
+        return jax.jit(run)(xi)
+
+    r, ok, p = sweep()
+    monkeypatch.setattr(qs_batched, "CONTRACTION", 0.0)
+    r0, ok0, p0 = sweep()
+    assert bool(ok.all()) and bool(ok0.all())
+    p2p = np.ptp(np.asarray(r0), axis=1)
+    assert np.max(np.abs(np.asarray(r) - np.asarray(r0)), axis=1).max() <= 1e-10 * p2p.min()
+    lanes = np.asarray(p.lanes)  # (steps, joints, chains): one entry a lane and angle
+    assert int(np.sum(p0.lanes)) - int(np.sum(lanes)) >= lanes.size / 3
