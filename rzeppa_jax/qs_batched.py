@@ -134,6 +134,88 @@ def _over_batch(fn):
     return jax.vmap(over_chains, in_axes=(0, 0, 0))
 
 
+def _live(s, max_steps):
+    """The lanes of a pass state still iterating: not converged, passes left."""
+    return ~s[5] & (s[6] <= max_steps)
+
+
+def _pass(evaluate, plain, max_steps, rtol, atol):
+    """One Newton pass of ``_solve_angle`` over a state's lanes (any leading shape), G and
+    G_z from ``evaluate``; lanes not live are held."""
+    def newton_pass(s):
+        z, g, jac, mu, length, done, lane, last = s
+        running = _live(s, max_steps)
+        primed = lane > 0  # a lane's first pass is no step
+        step = jnp.where(primed[..., None], -spd_solve(*normal_equations(g, jac, mu)),
+                         0.0)
+        zt = z + length[..., None] * step
+        gt, jact = evaluate(zt)
+        finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
+        armijo = (jnp.sum(gt**2, axis=-1)
+                  <= (1.0 - ARMIJO * length) * jnp.sum(g**2, axis=-1))
+        accept = (finite & (armijo | plain) & running) | (~primed & running)
+        # Newton's test (optimistix's Cauchy termination): a small step and a small
+        # change of the residual; a proposed full step already below tolerance ends it
+        # too (at the round-off floor of G no step lowers it).  Or, after two full
+        # steps, the error bound of a contraction (Hairer and Wanner's test for the
+        # simplified Newton iteration of implicit Runge-Kutta methods): the last step
+        # shrank the one before by rate < 1/2, so what remains of the error is at most
+        # rate / (1 - rate) of it; below CONTRACTION of the tolerance, and G itself
+        # below atol, the iterate is the root: quadratic convergence put the step after
+        # a step of size tol near tol^2, a pass that only confirmed it
+        size_z = jnp.max(jnp.abs(step) / (atol + rtol * jnp.abs(z)), axis=-1)
+        small_g = jnp.max(jnp.abs(gt - g) / (atol + rtol * jnp.abs(g)), axis=-1) < 1
+        full = accept & (length == 1.0) & primed
+        rate = size_z / last
+        contracted = (full & (rate < 0.5) & (rate / (1.0 - rate) * size_z < CONTRACTION)
+                      & (jnp.max(jnp.abs(gt), axis=-1) < atol))
+        converged = (primed & running
+                     & (((size_z < 1) & ((accept & small_g) | ~accept)) | contracted))
+        keep = lambda new, old: jnp.where(  # noqa: E731
+            accept.reshape(accept.shape + (1,) * (new.ndim - accept.ndim)), new, old)
+        held = ~primed | ~running
+        shorter = length / 2.0
+        give_up = ~accept & (shorter < MIN_LENGTH)
+        mu = jnp.where(held, mu, jnp.where(
+            accept & (length == 1.0), mu / 3.0,
+            jnp.where(give_up, jnp.maximum(4.0 * mu, REJECT_DAMPING), mu)))
+        length = jnp.where(held | accept | give_up, 1.0, shorter)
+        last = jnp.where(full, size_z, jnp.where(running & primed, jnp.inf, last))
+        return (keep(zt, z), keep(gt, g), keep(jact, jac), mu, length, done | converged,
+                lane + running.astype(jnp.int32), last)
+    return newton_pass
+
+
+def _compacted(settings, models, theta, data, state, small, plain, max_steps, rtol, atol):
+    """``_solve_angle``'s second phase: the lanes of ``state`` (joints, chains, ...) still
+    live, ``small`` at a time (the live ones first, the rest of the batch filled with held
+    lanes), each batch iterated until every lane in it converged or spent its passes, and
+    put back; returns the state and the passes run."""
+    shape = state[0].shape[:2]
+    size = shape[0] * shape[1]
+    flat = lambda x: x.reshape((size,) + x.shape[2:])  # noqa: E731
+    theta_f, data_f = flat(theta), jax.tree.map(flat, data)
+    joint = jnp.arange(size) // shape[1]
+    evaluate = jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, 0, 0))
+
+    def round_(c):
+        st_f, passes = c
+        pick = jnp.argsort(~_live(st_f, max_steps), stable=True)[:small]
+        sub_models = jax.tree.map(lambda x: x[joint[pick]], models)
+        sub_data = jax.tree.map(lambda x: x[pick], data_f)
+        one_pass = _pass(lambda zt: evaluate(zt, theta_f[pick], sub_models, sub_data), plain,
+                         max_steps, rtol, atol)
+        sub, k = jax.lax.while_loop(lambda c: jnp.any(_live(c[0], max_steps)),
+                                    lambda c: (one_pass(c[0]), c[1] + 1),
+                                    (jax.tree.map(lambda x: x[pick], st_f),
+                                     jnp.zeros((), jnp.int32)))
+        return jax.tree.map(lambda x, y: x.at[pick].set(y), st_f, sub), passes + k
+
+    st_f, passes = jax.lax.while_loop(lambda c: jnp.any(_live(c[0], max_steps)), round_,
+                                      (jax.tree.map(flat, state), jnp.zeros((), jnp.int32)))
+    return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), st_f), passes
+
+
 def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol, atol):
     """Damped Newton (Levenberg-Marquardt direction, backtracking) from z (joints, chains, n)
     at each lane's angle theta (joints, chains), the lanes where ``active`` is false held as
@@ -162,92 +244,18 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
     slow lanes of a batch (where a ball unloads) no longer hold every lane's arithmetic."""
     data = jax.vmap(jax.vmap(settings._angle_data, in_axes=(None, 0)))(models, theta)
     shape, n = z.shape[:2], z.shape[-1]
-    size = shape[0] * shape[1]
-    small = compact_size(size)
+    small = compact_size(shape[0] * shape[1])
     state = (z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n), shape + (n, n)),
              jnp.full(shape, mu0), jnp.ones(shape), ~active, jnp.zeros(shape, jnp.int32),
              jnp.full(shape, jnp.inf))
 
-    def live(s):  # the lanes still iterating
-        return ~s[5] & (s[6] <= max_steps)
-
-    def body(evaluate):
-        def step(s):
-            z, g, jac, mu, length, done, lane, last = s
-            running = live(s)
-            primed = lane > 0  # a lane's first pass is no step
-            step = jnp.where(primed[..., None], -spd_solve(*normal_equations(g, jac, mu)),
-                             0.0)
-            zt = z + length[..., None] * step
-            gt, jact = evaluate(zt)
-            finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
-            armijo = (jnp.sum(gt**2, axis=-1)
-                      <= (1.0 - ARMIJO * length) * jnp.sum(g**2, axis=-1))
-            accept = (finite & (armijo | plain) & running) | (~primed & running)
-            # Newton's test (optimistix's Cauchy termination): a small step and a small
-            # change of the residual; a proposed full step already below tolerance ends it
-            # too (at the round-off floor of G no step lowers it).  Or, after two full
-            # steps, the error bound of a contraction (Hairer and Wanner's test for the
-            # simplified Newton iteration of implicit Runge-Kutta methods): the last step
-            # shrank the one before by rate < 1/2, so what remains of the error is at most
-            # rate / (1 - rate) of it; below CONTRACTION of the tolerance, and G itself
-            # below atol, the iterate is the root: quadratic convergence put the step after
-            # a step of size tol near tol^2, a pass that only confirmed it
-            size_z = jnp.max(jnp.abs(step) / (atol + rtol * jnp.abs(z)), axis=-1)
-            small_g = jnp.max(jnp.abs(gt - g) / (atol + rtol * jnp.abs(g)), axis=-1) < 1
-            full = accept & (length == 1.0) & primed
-            rate = size_z / last
-            contracted = (full & (rate < 0.5) & (rate / (1.0 - rate) * size_z < CONTRACTION)
-                          & (jnp.max(jnp.abs(gt), axis=-1) < atol))
-            converged = (primed & running
-                         & (((size_z < 1) & ((accept & small_g) | ~accept)) | contracted))
-            keep = lambda new, old: jnp.where(  # noqa: E731
-                accept.reshape(accept.shape + (1,) * (new.ndim - accept.ndim)), new, old)
-            held = ~primed | ~running
-            shorter = length / 2.0
-            give_up = ~accept & (shorter < MIN_LENGTH)
-            mu = jnp.where(held, mu, jnp.where(
-                accept & (length == 1.0), mu / 3.0,
-                jnp.where(give_up, jnp.maximum(4.0 * mu, REJECT_DAMPING), mu)))
-            length = jnp.where(held | accept | give_up, 1.0, shorter)
-            last = jnp.where(full, size_z, jnp.where(running & primed, jnp.inf, last))
-            return (keep(zt, z), keep(gt, g), keep(jact, jac), mu, length, done | converged,
-                    lane + running.astype(jnp.int32), last)
-        return step
-
-    # the whole batch while many lanes run
-    val_jac = jax.vmap(jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, None, 0)))
-    whole = body(lambda zt: val_jac(zt, theta, models, data))
-
-    def whole_body(c):
-        return whole(c[0]), c[1] + 1
-
-    state, full_passes = jax.lax.while_loop(
-        lambda c: jnp.sum(live(c[0])) > small, whole_body, (state, jnp.zeros((), jnp.int32)))
-
-    # then the lanes left, ``small`` at a time
-    flat = lambda x: x.reshape((size,) + x.shape[2:])  # noqa: E731
-    theta_f = flat(theta)
-    data_f = jax.tree.map(flat, data)
-    joint = jnp.arange(size) // shape[1]
-    val_jac_f = jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, 0, 0))
-
-    def round_(c):
-        st, passes = c
-        st_f = jax.tree.map(flat, st)
-        pick = jnp.argsort(~live(st_f), stable=True)[:small]  # live lanes first
-        sub = jax.tree.map(lambda x: x[pick], st_f)
-        sub_models = jax.tree.map(lambda x: x[joint[pick]], models)
-        sub_data = jax.tree.map(lambda x: x[pick], data_f)
-        part = body(lambda zt: val_jac_f(zt, theta_f[pick], sub_models, sub_data))
-        sub, k = jax.lax.while_loop(lambda c: jnp.any(live(c[0])),
-                                    lambda c: (part(c[0]), c[1] + 1),
-                                    (sub, jnp.zeros((), jnp.int32)))
-        st_f = jax.tree.map(lambda x, y: x.at[pick].set(y), st_f, sub)
-        return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), st_f), passes + k
-
-    state, compact_passes = jax.lax.while_loop(lambda c: jnp.any(live(c[0])), round_,
-                                               (state, jnp.zeros((), jnp.int32)))
+    evaluate = jax.vmap(jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, None, 0)))
+    one_pass = _pass(lambda zt: evaluate(zt, theta, models, data), plain, max_steps, rtol, atol)
+    state, full_passes = jax.lax.while_loop(  # the whole batch while many lanes run
+        lambda c: jnp.sum(_live(c[0], max_steps)) > small, lambda c: (one_pass(c[0]), c[1] + 1),
+        (state, jnp.zeros((), jnp.int32)))
+    state, compact_passes = _compacted(settings, models, theta, data, state, small, plain,
+                                       max_steps, rtol, atol)
     z, _, jac, _, _, done, lane, _ = state
     g_theta = _over_batch(settings._angle_rate)(z, theta, models)
     return (z, jnp.concatenate([jac, g_theta[..., None]], axis=-1), done,
