@@ -66,7 +66,10 @@ def xla_flops(fn, *args) -> float:
 
 
 def lane_costs(settings, model, theta):
-    """(flops of one Newton pass, flops of one angle's once-per-solve work) for one lane."""
+    """(flops of one Newton pass over the whole batch, of one over the compacted batch, of
+    one angle's once-per-solve work) for one lane: the compacted batch solves its normal
+    equations by LAPACK's LU (``qs_batched._compacted``), the whole batch by the written-out
+    Cholesky."""
     z = start_guess(model, theta)
     data = settings._angle_data(model, theta)
 
@@ -78,12 +81,14 @@ def lane_costs(settings, model, theta):
     # each part counted alone: XLA's count of the last two in one function is 73k a lane at
     # 128 lanes (measured; an optimisation barrier between them changes neither that count
     # nor the time), an artefact of how it counts the fused program, not arithmetic done
-    per_pass = (xla_flops(settings._value_and_state_jacobian, z, theta, model, data)
-                + xla_flops(normal_equations, g, jac) + xla_flops(qs_batched.spd_solve, lhs, rhs))
+    assemble = (xla_flops(settings._value_and_state_jacobian, z, theta, model, data)
+                + xla_flops(normal_equations, g, jac))
+    per_pass = assemble + xla_flops(qs_batched.spd_solve, lhs, rhs)
+    per_compact_pass = assemble + lu_flops()
     per_angle = (xla_flops(settings._angle_data, model, theta)
                  + xla_flops(settings._angle_rate, z, theta, model)
                  + xla_flops(lambda j, b: jnp.linalg.solve(j, b), jac, g) + lu_flops())
-    return per_pass, per_angle
+    return per_pass, per_compact_pass, per_angle
 
 
 DGEMM = """
@@ -143,19 +148,24 @@ def main():
     lanes = np.asarray(passes.lanes)  # (steps, joints, chains)
     # lane-passes computed: the whole batch's passes, and the compacted batch's
     small = qs_batched.compact_size(args.chunk * chains)
-    computed = (lockstep * args.chunk * chains + int(np.sum(passes.compact)) * small) / args.chunk
+    whole_lanes = lockstep * chains  # per joint
+    compact_lanes = int(np.sum(passes.compact)) * small / args.chunk
+    computed = whole_lanes + compact_lanes
 
     model = make_model(params, spec.scale(jax.tree.map(lambda a: a[0], xi)), beta)
-    per_pass, per_angle = lane_costs(settings, model, jnp.asarray(0.3))
+    per_pass, per_compact_pass, per_angle = lane_costs(settings, model, jnp.asarray(0.3))
+    # a lane's own passes counted at the whole batch's cost (which of them ran compacted is
+    # not recorded; the compacted pass's LU is 3.1k flops cheaper than the Cholesky, 6 %)
     useful = (lanes.sum() / args.chunk) * per_pass + n * per_angle
-    executed = computed * per_pass + n * per_angle
+    executed = whole_lanes * per_pass + compact_lanes * per_compact_pass + n * per_angle
     rate = executed * args.chunk / wall
 
     one, every = dgemm_peak(1), dgemm_peak(None)
     cores = os.cpu_count()
     print(f"quasi-static sweep, {n} angles in {chains} chains, {args.beta:g} deg, the paper's "
           f"tolerances, a chunk of {args.chunk} joints ({int(np.sum(ok))} converged)")
-    print(f"  one lane, XLA's count: a Newton pass {per_pass / 1e3:.1f} kflop, once per angle "
+    print(f"  one lane, XLA's count: a Newton pass {per_pass / 1e3:.1f} kflop (compacted "
+          f"{per_compact_pass / 1e3:.1f}), once per angle "
           f"{per_angle / 1e3:.1f} kflop (LAPACK's LU {lu_flops() / 1e3:.2f} of it)")
     print(f"  passes per joint: useful {lanes.sum() / args.chunk:.0f} (mean per lane and angle "
           f"{lanes.sum() / lanes.size:.2f}), executed {computed:.0f} ({lockstep} passes of "

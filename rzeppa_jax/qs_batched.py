@@ -139,15 +139,14 @@ def _live(s, max_steps):
     return ~s[5] & (s[6] <= max_steps)
 
 
-def _pass(evaluate, plain, max_steps, rtol, atol):
+def _pass(evaluate, plain, max_steps, rtol, atol, solve=spd_solve):
     """One Newton pass of ``_solve_angle`` over a state's lanes (any leading shape), G and
-    G_z from ``evaluate``; lanes not live are held."""
+    G_z from ``evaluate``, the normal equations by ``solve``; lanes not live are held."""
     def newton_pass(s):
         z, g, jac, mu, length, done, lane, last = s
         running = _live(s, max_steps)
         primed = lane > 0  # a lane's first pass is no step
-        step = jnp.where(primed[..., None], -spd_solve(*normal_equations(g, jac, mu)),
-                         0.0)
+        step = jnp.where(primed[..., None], -solve(*normal_equations(g, jac, mu)), 0.0)
         zt = z + length[..., None] * step
         gt, jact = evaluate(zt)
         finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
@@ -198,13 +197,20 @@ def _compacted(settings, models, theta, data, state, small, plain, max_steps, rt
     joint = jnp.arange(size) // shape[1]
     evaluate = jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, 0, 0))
 
+    def lu_solve(a, b):
+        # LAPACK's LU here: over a quarter of the lanes its per-matrix calls cost as little as
+        # the written-out Cholesky (the chunk's run the same, pairwise 1.002x), and a second
+        # copy of that in the program cost 1.5-2 s of its compile (10.5-10.7 against 12.9-13.0
+        # s, 2026-12-22)
+        return jnp.linalg.solve(a, b[..., None])[..., 0]
+
     def round_(c):
         st_f, passes = c
         pick = jnp.argsort(~_live(st_f, max_steps), stable=True)[:small]
         sub_models = jax.tree.map(lambda x: x[joint[pick]], models)
         sub_data = jax.tree.map(lambda x: x[pick], data_f)
         one_pass = _pass(lambda zt: evaluate(zt, theta_f[pick], sub_models, sub_data), plain,
-                         max_steps, rtol, atol)
+                         max_steps, rtol, atol, lu_solve)
         sub, k = jax.lax.while_loop(lambda c: jnp.any(_live(c[0], max_steps)),
                                     lambda c: (one_pass(c[0]), c[1] + 1),
                                     (jax.tree.map(lambda x: x[pick], st_f),
