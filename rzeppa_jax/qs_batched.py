@@ -134,9 +134,24 @@ def _over_batch(fn):
     return jax.vmap(over_chains, in_axes=(0, 0, 0))
 
 
+class _PassState(NamedTuple):
+    """Newton's state per lane, over any leading lane axes: the iterate, G and G_z there,
+    the damping, the step length to try, converged, the passes run, the last full step's
+    size in tolerances (inf after any other)."""
+
+    z: jax.Array
+    g: jax.Array
+    jac: jax.Array
+    mu: jax.Array
+    length: jax.Array
+    done: jax.Array
+    lane: jax.Array
+    last: jax.Array
+
+
 def _live(s, max_steps):
     """The lanes of a pass state still iterating: not converged, passes left."""
-    return ~s[5] & (s[6] <= max_steps)
+    return ~s.done & (s.lane <= max_steps)
 
 
 def _pass(evaluate, plain, max_steps, rtol, atol, solve=spd_solve):
@@ -176,12 +191,11 @@ def _pass(evaluate, plain, max_steps, rtol, atol, solve=spd_solve):
         shorter = length / 2.0
         give_up = ~accept & (shorter < MIN_LENGTH)
         mu = jnp.where(held, mu, jnp.where(
-            accept & (length == 1.0), mu / 3.0,
-            jnp.where(give_up, jnp.maximum(4.0 * mu, REJECT_DAMPING), mu)))
+            full, mu / 3.0, jnp.where(give_up, jnp.maximum(4.0 * mu, REJECT_DAMPING), mu)))
         length = jnp.where(held | accept | give_up, 1.0, shorter)
         last = jnp.where(full, size_z, jnp.where(running & primed, jnp.inf, last))
-        return (keep(zt, z), keep(gt, g), keep(jact, jac), mu, length, done | converged,
-                lane + running.astype(jnp.int32), last)
+        return _PassState(keep(zt, z), keep(gt, g), keep(jact, jac), mu, length,
+                          done | converged, lane + running.astype(jnp.int32), last)
     return newton_pass
 
 
@@ -190,7 +204,7 @@ def _compacted(settings, models, theta, data, state, small, plain, max_steps, rt
     live, ``small`` at a time (the live ones first, the rest of the batch filled with held
     lanes), each batch iterated until every lane in it converged or spent its passes, and
     put back; returns the state and the passes run."""
-    shape = state[0].shape[:2]
+    shape = state.z.shape[:2]
     size = shape[0] * shape[1]
     flat = lambda x: x.reshape((size,) + x.shape[2:])  # noqa: E731
     theta_f, data_f = flat(theta), jax.tree.map(flat, data)
@@ -251,9 +265,9 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
     data = jax.vmap(jax.vmap(settings._angle_data, in_axes=(None, 0)))(models, theta)
     shape, n = z.shape[:2], z.shape[-1]
     small = compact_size(shape[0] * shape[1])
-    state = (z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n), shape + (n, n)),
-             jnp.full(shape, mu0), jnp.ones(shape), ~active, jnp.zeros(shape, jnp.int32),
-             jnp.full(shape, jnp.inf))
+    state = _PassState(z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n), shape + (n, n)),
+                       jnp.full(shape, mu0), jnp.ones(shape), ~active,
+                       jnp.zeros(shape, jnp.int32), jnp.full(shape, jnp.inf))
 
     evaluate = jax.vmap(jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, None, 0)))
     one_pass = _pass(lambda zt: evaluate(zt, theta, models, data), plain, max_steps, rtol, atol)
@@ -262,10 +276,9 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
         (state, jnp.zeros((), jnp.int32)))
     state, compact_passes = _compacted(settings, models, theta, data, state, small, plain,
                                        max_steps, rtol, atol)
-    z, _, jac, _, _, done, lane, _ = state
-    g_theta = _over_batch(settings._angle_rate)(z, theta, models)
-    return (z, jnp.concatenate([jac, g_theta[..., None]], axis=-1), done,
-            (full_passes, compact_passes), lane)
+    g_theta = _over_batch(settings._angle_rate)(state.z, theta, models)
+    return (state.z, jnp.concatenate([state.jac, g_theta[..., None]], axis=-1), state.done,
+            (full_passes, compact_passes), state.lane)
 
 
 class Passes(NamedTuple):
