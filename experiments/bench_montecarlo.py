@@ -3,12 +3,17 @@ single jitted simulations, in the same run, for several chunk sizes; on the quas
 the engines of ``experiments/qs_engines.py`` ("batched", the default, with the per-ball
 Jacobian; "batched-dense", the same engine with ``jax.jacfwd`` of the whole residual, the
 default before 2026-12-21; "per-joint", the vmapped single-joint sweep), with their compile
-times and the ratio to "batched-dense" at the same chunk size.
+times and the ratio to "batched-dense" at the same chunk size; and the allocation's per-sample
+program (value and gradient w.r.t. the 30 errors, ``allocate.SampleEvaluator``: the batched
+sweep, then the gradient at its roots) with the gradient taken either way
+(``QuasiStaticSettings.gradient``: "tangent", the default, or "dense", the program before
+2026-12-22), with the ratio to "dense" at the same chunk size.
 
     python experiments/bench_montecarlo.py            # quasi-static n = 256, dynamic n = 16
     python experiments/bench_montecarlo.py --quick    # fewer chunk sizes
     python experiments/bench_montecarlo.py --qs-only  # the quasi-static rows alone
     python experiments/bench_montecarlo.py --qs-only --engines batched,batched-dense --chunks 16,64
+    python experiments/bench_montecarlo.py --qs-only --engines batched --chunks 16 --gradients 16,64
 
 Samples: the paper's error sizes as tolerances on every window and inner groove (flatness
 +-0.2 mm, inner groove radius +-0.3 mm, inclination +-0.5 deg, uniform), beta = 15 deg.
@@ -41,6 +46,8 @@ def main():
                     help="quasi-static chunk sizes, comma-separated (default 16,64,256)")
     ap.add_argument("--engines", default=",".join(VARIANTS),
                     help="quasi-static engines, comma-separated, of: " + ", ".join(VARIANTS))
+    ap.add_argument("--gradients", default="16,64",
+                    help="the allocation program's chunk sizes, comma-separated ('' skips it)")
     args = ap.parse_args()
     # the command line's XLA flags (rzeppa_jax._xla), before the first computation
     print(f"XLA flags set: {rz.use_measured_cpu_flags()}", flush=True)
@@ -82,6 +89,7 @@ def main():
             rows.append(("quasi-static", f"{engine} engine, chunk {c}", c, comp, rate,
                          rate / loop_rate, rate / dense[c] if c in dense else None))
             print(rows[-1], flush=True)
+    _gradient_rows(rows, args, params, beta, spec, key, loop_rate)
     if args.qs_only:
         return _table(rows, args, 0)
 
@@ -108,11 +116,35 @@ def main():
     _table(rows, args, nd)
 
 
+def _gradient_rows(rows, args, params, beta, spec, key, loop_rate):
+    """The allocation's value-and-gradient program, each way of taking the gradient at the
+    roots, the reference ("dense") first."""
+    from rzeppa_jax.allocate import SampleEvaluator
+    from rzeppa_jax.errors import errors_to_flat
+
+    if not args.gradients:
+        return
+    flat = np.stack([np.asarray(errors_to_flat(spec.sample(key, i))) for i in range(args.n)])
+    dense = {}
+    for how in ("dense", "tangent"):
+        st = rz.QuasiStaticSettings(gradient=how)
+        for c in (int(c) for c in args.gradients.split(",")):
+            ev = SampleEvaluator(params, st, "peak_to_peak", chunk_size=c)
+            comp, med = timed(lambda ev=ev: ev.at_errors(flat, beta)[1], repeats=args.repeats)
+            rate = args.n / med * 60
+            dense.setdefault(c, rate)
+            rows.append(("value + gradient", f"gradient at the roots: {how}, chunk {c}", c, comp,
+                         rate, rate / loop_rate, rate / dense[c]))
+            print(rows[-1], flush=True)
+
+
 def _table(rows, args, nd):
     print(f"\nMonte Carlo throughput, beta 15 deg, paper's tolerances; n = {args.n} "
           f"(quasi-static), {nd} (dynamic); medians of {args.repeats} (dynamic: 1) runs; "
-          f"compile: the first run less the median (a chunk size's first chunk)\n")
-    print("| path | evaluation | chunk | compile s | samples / min | x loop | x batched-dense |")
+          "compile: the first run less the median (a chunk size's first chunk); x loop: "
+          "against the Python loop of value-only solves; x reference: against batched-dense "
+          "(value rows), against the dense gradient (value + gradient rows)\n")
+    print("| path | evaluation | chunk | compile s | samples / min | x loop | x reference |")
     print("|---|---|---|---|---|---|---|")
     for path, how, c, comp, rate, ratio, vs_dense in rows:
         tail = "-" if vs_dense is None else f"{vs_dense:.2f}"

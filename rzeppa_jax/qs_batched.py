@@ -401,10 +401,40 @@ def rates_at_roots(residual, model: Model, theta, z, jac):
     respect to ``model`` by the implicit function theorem and free of loops: the gradient
     program differentiates no solver.
 
-    Held fixed (stop-gradient) z and the Jacobian; z is then moved by the tangent of one
-    Newton correction, z - G_z^{-1} (G - G held), whose value is z and whose derivative is
-    dz*/dp = -G_z^{-1} G_p, exactly the root's; the rate z' = -G_z^{-1} G_theta is evaluated
-    at that z, so its derivative carries both the root's motion and the model's own."""
+    The value is the path rate's twist, r = s e^T v with v = -G_z^{-1} G_theta from the
+    Jacobian given.  Its derivative: v solves H = G_z v + G_theta = 0, so dv = -G_z^{-1} dH
+    (v held in H) and dr = -s lambda^T dH, lambda = G_z^{-T} e, where dH carries the model's
+    own change and the root's, dz = -G_z^{-1} G_p dp.  Both come from one expression whose
+    value is r and whose first derivative is exactly that: the root moved by the tangent of
+    one Newton correction, z1 = z - G_z^{-1} (G - G held), H at z1 as one Jacobian-vector
+    product of the residual along (v, 1), and r = s e^T (v - G_z^{-1} (H - H held)).  The
+    reverse pass then costs one such product's and one residual's, against a dense
+    Jacobian's 16 tangents before (measured in ``experiments/alloc_gradient.py``)."""
+    def one(th, z0, j0):
+        z0, j0 = jax.lax.stop_gradient((z0, j0))
+        gz = j0[:, :-1]
+        g = residual(z0, th, model)
+        # v and the correction in one solve, and the twist's row by solving for dH, not by
+        # lambda = G_z^-T e: every LAPACK call of the program then depends on the one
+        # before.  jaxlib 0.10.2's batched LAPACK kernels wait on the thread pool they run
+        # on, and two independent ones (two 2,048-lane solves) deadlocked it at random on
+        # this 2-core machine (0 % CPU, both in lapack_dtrsm_ffi's ParallelBatchMap).
+        x = jnp.linalg.solve(gz, jnp.stack([-j0[:, -1], g - jax.lax.stop_gradient(g)], 1))
+        v = jax.lax.stop_gradient(x[:, 0])
+        _, h = jax.jvp(lambda zz, tt: residual(zz, tt, model), (z0 - x[:, 1], th),
+                       (v, jnp.ones_like(th)))
+        dv = jnp.linalg.solve(gz, h - jax.lax.stop_gradient(h))
+        return STATE_SCALE * (v[TWIST] - dv[TWIST])
+
+    return jax.vmap(one)(theta, z, jac)
+
+
+def rates_at_roots_dense(residual, model: Model, theta, z, jac):
+    """``rates_at_roots`` as it was before 2026-12-22 (``QuasiStaticSettings.gradient`` =
+    "dense", kept for the same-run comparison of ``experiments/bench_montecarlo.py``): the
+    same value and first derivative, the rate evaluated from a dense [G_z | G_theta]
+    (``value_and_jacobian``, 16 tangents) at the root moved by the tangent of one Newton
+    correction, so that the reverse pass differentiates the whole Jacobian."""
     def one(th, z0, j0):
         z0, j0 = jax.lax.stop_gradient((z0, j0))
         g = residual(z0, th, model)

@@ -86,6 +86,11 @@ class QuasiStaticSettings(AbstractSolutionPath):
         where the contact model has them; the same matrix to round-off), "dense" is
         ``jax.jacfwd`` of the whole residual over the 15 coordinates (the engine before
         2026-12-21; any contact model).  Figures: docs/performance.md.
+    gradient: how the allocation's gradient is taken at the roots (``rates_at_roots``):
+        "tangent" (default) differentiates one Jacobian-vector product of the residual
+        (``qs_batched.rates_at_roots``), "dense" the whole [G_z | G_theta] (the program
+        before 2026-12-22, ``qs_batched.rates_at_roots_dense``); the same gradient to
+        round-off.  Figures: docs/performance.md.
     robust: run the trust region from every continuation predictor, before Newton (2-5 steps
         more per angle).  Where a contact passes through zero load its stiffness vanishes and
         plain Newton from the predictor may creep without meeting the tolerance (measured: 1 of
@@ -102,9 +107,11 @@ class QuasiStaticSettings(AbstractSolutionPath):
     robust: bool = eqx.field(static=True, default=False)
     engine: str = eqx.field(static=True, default="batched")
     jacobian: str = eqx.field(static=True, default="per-ball")
+    gradient: str = eqx.field(static=True, default="tangent")
 
     ENGINES: ClassVar[tuple[str, ...]] = ("per-joint", "batched")
     JACOBIANS: ClassVar[tuple[str, ...]] = ("per-ball", "dense")
+    GRADIENTS: ClassVar[tuple[str, ...]] = ("tangent", "dense")
 
     def __check_init__(self):
         if self.engine not in self.ENGINES:
@@ -113,6 +120,9 @@ class QuasiStaticSettings(AbstractSolutionPath):
         if self.jacobian not in self.JACOBIANS:
             raise ValueError(f"QuasiStaticSettings.jacobian = {self.jacobian!r}; allowed: "
                              + ", ".join(repr(e) for e in self.JACOBIANS))
+        if self.gradient not in self.GRADIENTS:
+            raise ValueError(f"QuasiStaticSettings.gradient = {self.gradient!r}; allowed: "
+                             + ", ".join(repr(e) for e in self.GRADIENTS))
         if self.samples_per_revolution < 32:
             raise ValueError(
                 f"QuasiStaticSettings.samples_per_revolution = {self.samples_per_revolution}; "
@@ -222,7 +232,9 @@ class QuasiStaticSettings(AbstractSolutionPath):
         theorem without differentiating a solver (``qs_batched.rates_at_roots``): equal to
         ``irregularity``'s, value and gradient, to the solver's tolerance."""
         theta = qs_batched.angles(self).reshape(-1)
-        r = qs_batched.rates_at_roots(self._residual, model, theta, z, jac)
+        rates = (qs_batched.rates_at_roots if self.gradient == "tangent"
+                 else qs_batched.rates_at_roots_dense)
+        r = rates(self._residual, model, theta, z, jac)
         return jnp.concatenate([r, r[:1]])
 
     def fallback(self) -> QuasiStaticSettings | None:

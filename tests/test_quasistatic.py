@@ -301,9 +301,71 @@ def test_per_ball_jacobian_equals_the_dense_one(inertial, support):
         assert float(jnp.max(jnp.abs(j1 - j0))) <= 1e-13 * float(jnp.max(jnp.abs(j0)))
 
 
-def test_a_wrong_jacobian_setting_is_refused():
-    with pytest.raises(ValueError, match="jacobian = 'sparse'; allowed: 'per-ball', 'dense'"):
-        rz.QuasiStaticSettings(jacobian="sparse")
+@pytest.mark.parametrize("field, allowed", [("jacobian", "'per-ball', 'dense'"),
+                                            ("gradient", "'tangent', 'dense'")])
+def test_a_wrong_jacobian_or_gradient_setting_is_refused(field, allowed):
+    with pytest.raises(ValueError, match=f"{field} = 'sparse'; allowed: {allowed}"):
+        rz.QuasiStaticSettings(**{field: "sparse"})
+
+
+def test_the_gradient_at_the_roots_equals_the_implicit_function_theorems():
+    """The allocation's gradient at the roots (``qs_batched.rates_at_roots``: reverse mode
+    through one Jacobian-vector product of the residual and two linear solves, with values
+    held by stop-gradients) against the implicit function theorem written out in forward
+    mode: dz/dp = -G_z^-1 G_p, and with H(z, p) = G_z v + G_theta (v held), dr/dp = -s e^T
+    G_z^-1 (H_z dz/dp + H_p), every matrix by ``jax.jacfwd``; for a random weighting of the
+    irregularity at every angle (any cotangent the allocation's metrics give), w.r.t. the 30
+    errors of a joint of the paper's tolerances.  Both are exact first derivatives at the
+    same roots, so they differ by the round-off of the linear algebra (G_z's condition
+    number times 1e-16; measured 4.4e-14 of the largest entry against the dense program it
+    replaced, 16 joints at 128 angles), far inside the 1e-7 of the largest entry issue 18
+    asks of a new engine; a missing term (the root's motion, or G_z's change along the
+    rate) changes entries by O(1) of their size.  The values of r equal the sweep's."""
+    from rzeppa_jax import montecarlo as mc
+    from rzeppa_jax import qs_batched
+    from rzeppa_jax.errors import errors_from_flat
+    from rzeppa_jax.kinematics import TWIST, make_model
+    from rzeppa_jax.state import STATE_SCALE
+
+    params, spec = rz.JointParams(), mc.ToleranceSpec.paper()
+    settings = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4)
+    beta = 15 * rz.DEG
+    flat = errors_to_flat(spec.sample(jax.random.key(11), 0))
+    weights = jax.random.normal(jax.random.key(12), (32,))
+    theta = qs_batched.angles(settings).reshape(-1)
+    g = settings._residual
+    model_of = lambda e: make_model(params, errors_from_flat(e), beta)  # noqa: E731
+
+    @jax.jit
+    def both(flat):
+        r_sweep, ok, z, jac = settings.roots_batch(jax.vmap(model_of)(flat[None]))
+        z, jac = z[0], jac[0]
+
+        def y(e):
+            r = qs_batched.rates_at_roots(g, model_of(e), theta, z, jac)
+            return weights @ r, r
+
+        (_, r), grad = jax.value_and_grad(y, has_aux=True)(flat)
+
+        def forward(th, zz, jj):  # the theorem, forward mode only
+            gz = jj[:, :-1]
+            v = -jnp.linalg.solve(gz, jj[:, -1])
+            h = lambda x, e: jax.jvp(lambda q: g(q, th, model_of(e)), (x,), (v,))[1] + \
+                jax.jvp(lambda t: g(x, t, model_of(e)), (th,), (jnp.ones_like(th),))[1]  # noqa
+            g_p = jax.jacfwd(lambda e: g(zz, th, model_of(e)))(flat)
+            dz = -jnp.linalg.solve(gz, g_p)
+            h_z, h_p = jax.jacfwd(h, argnums=(0, 1))(zz, flat)
+            return -STATE_SCALE * jnp.linalg.solve(gz, h_z @ dz + h_p)[TWIST]
+
+        reference = weights @ jax.vmap(forward)(theta, z, jac)
+        return r_sweep[0, :-1], ok, r, grad, reference
+
+    r_sweep, ok, r, grad, reference = both(flat)
+    assert bool(ok.all())
+    scale = float(jnp.max(jnp.abs(reference)))
+    assert scale > 0
+    assert float(jnp.max(jnp.abs(grad - reference))) <= 1e-7 * scale
+    assert float(jnp.max(jnp.abs(r - r_sweep))) <= 1e-12 * float(jnp.max(jnp.abs(r_sweep)))
 
 
 def test_each_lanes_pass_count_is_its_own_and_the_slow_lanes_finish_compacted():
