@@ -39,6 +39,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 
 from .kinematics import TWIST, Model
 from .state import STATE_SCALE, start_guess
@@ -414,16 +415,17 @@ def rates_at_roots(residual, model: Model, theta, z, jac):
         z0, j0 = jax.lax.stop_gradient((z0, j0))
         gz = j0[:, :-1]
         g = residual(z0, th, model)
-        # v and the correction in one solve, and the twist's row by solving for dH, not by
-        # lambda = G_z^-T e: every LAPACK call of the program then depends on the one
-        # before.  jaxlib 0.10.2's batched LAPACK kernels wait on the thread pool they run
-        # on, and two independent ones (two 2,048-lane solves) deadlocked it at random on
-        # this 2-core machine (0 % CPU, both in lapack_dtrsm_ffi's ParallelBatchMap).
-        x = jnp.linalg.solve(gz, jnp.stack([-j0[:, -1], g - jax.lax.stop_gradient(g)], 1))
+        # G_z factorised once, and each solve's right-hand side from the one before: every
+        # LAPACK call of the program then waits for the one before it.  jaxlib 0.10.2's
+        # batched LAPACK kernels wait on the thread pool they run on, and two at the same
+        # time (two independent factorisations of 2,048 lanes) deadlocked it at random here
+        # (0 % CPU, in lapack_dtrsm_ffi's ParallelBatchMap; experiments/lapack_deadlock.py)
+        lu = jsl.lu_factor(gz)
+        x = jsl.lu_solve(lu, jnp.stack([-j0[:, -1], g - jax.lax.stop_gradient(g)], 1))
         v = jax.lax.stop_gradient(x[:, 0])
         _, h = jax.jvp(lambda zz, tt: residual(zz, tt, model), (z0 - x[:, 1], th),
                        (v, jnp.ones_like(th)))
-        dv = jnp.linalg.solve(gz, h - jax.lax.stop_gradient(h))
+        dv = jsl.lu_solve(lu, h - jax.lax.stop_gradient(h))
         return STATE_SCALE * (v[TWIST] - dv[TWIST])
 
     return jax.vmap(one)(theta, z, jac)
