@@ -23,6 +23,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -334,6 +336,24 @@ def _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks, chu
     stored = set(np.flatnonzero(distributed.broadcast(have)).tolist())
     bar = _progress.bar(n_chunks, "  Monte Carlo", "chunk", progress and writer,
                         initial=len(stored), smoothing=0.1)
+    threads = chunk_threads(params, settings, devices)
+    pool = ThreadPoolExecutor(threads) if threads > 1 else None
+    pending = []  # new chunks (position in parts, path, indices), evaluated `threads` at once
+
+    def flush():
+        run = lambda p: evaluate(key, p[2])  # noqa: E731
+        outs = list(pool.map(run, pending)) if pool is not None else [run(p) for p in pending]
+        # the fallback (the per-joint engine, which calls LAPACK) and the writes one at a time
+        for (pos, path, idx), out in zip(pending, outs):
+            out["index"] = idx
+            out = _retry_failed(out, key, settings, fallbacks,
+                                lambda st: make_evaluator(spec, params, beta, st, devices))
+            if path is not None and writer:
+                _write_npz(path, **out)
+            parts[pos] = out
+            bar.update(1)
+        pending.clear()
+
     for c in range(n_chunks):
         path = None if chunk_dir is None else chunk_dir / f"chunk_{c:05d}.npz"
         if c in stored:  # every process reads it (a shared folder on several hosts)
@@ -344,18 +364,35 @@ def _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks, chu
             break
         if evaluate is None:
             evaluate = make_evaluator(spec, params, beta, settings, devices)
-        idx = np.arange(c * chunk, (c + 1) * chunk)
-        out = evaluate(key, idx)
-        out["index"] = idx
-        out = _retry_failed(out, key, settings, fallbacks,
-                            lambda st: make_evaluator(spec, params, beta, st, devices))
-        if path is not None and writer:
-            _write_npz(path, **out)
-        parts.append(out)
+        parts.append(None)
+        pending.append((len(parts) - 1, path, np.arange(c * chunk, (c + 1) * chunk)))
         new += 1
-        bar.update(1)
+        if len(pending) == threads:
+            flush()
+    flush()
+    if pool is not None:
+        pool.shutdown()
     bar.close()
     return parts
+
+
+def chunk_threads(params, settings, devices=None) -> int:
+    """How many chunks run at once, each from its own thread: one a core where the chunk's
+    program calls no LAPACK kernel (the batched quasi-static engine, value only: its solves
+    are written out, ``qs_batched.pivoted_solve``) on one device in one process, else 1.
+    jaxlib 0.10.2's batched LAPACK kernels wait on the thread pool they run on, and two at
+    once deadlock it (experiments/lapack_deadlock.py); XLA runs one chunk's program on about
+    one core, so the second core otherwise idles.  Measured on this 2-core machine, the
+    paper's tolerances, 15 deg, chunks of 16: 7,578 against 5,225 samples a minute in the
+    same process (1.54x, the same answers; docs/performance.md)."""
+    from .quasistatic import QuasiStaticSettings
+
+    n_devices = len(jax.devices() if devices is None else devices)
+    if (not isinstance(settings, QuasiStaticSettings) or n_devices > 1
+            or jax.process_count() > 1
+            or not settings.batched_engine(params)):  # reads .contact.hints only
+        return 1
+    return max(1, len(os.sched_getaffinity(0)))
 
 
 # samples per device in one call of the fallback (a chunk rarely has more failures: 2 of 160

@@ -128,6 +128,29 @@ def spd_solve(a, b):
     return jnp.stack(x, axis=-1)
 
 
+def pivoted_solve(a, b):
+    """x = a^-1 b for a general a (..., n, n) and b (..., n), by Gaussian elimination with
+    partial pivoting (LAPACK getrf's algorithm, unblocked) written out over the n columns, every
+    operation vectorised over the leading axes.  Not LAPACK: jaxlib 0.10.2's batched LAPACK
+    kernels split a batch over the thread pool they run on and wait for it, so two of them at
+    the same time (two chunks run by two threads) deadlock (experiments/lapack_deadlock.py);
+    the sweep has none, so that chunks can run side by side."""
+    n = a.shape[-1]
+    rows = jnp.arange(n)
+    for j in range(n):
+        p = j + jnp.argmax(jnp.abs(a[..., j:, j]), axis=-1)
+        perm = jnp.where(rows == j, p[..., None], jnp.where(rows == p[..., None], j, rows))
+        a = jnp.take_along_axis(a, perm[..., :, None], axis=-2)
+        b = jnp.take_along_axis(b, perm, axis=-1)
+        f = a[..., j + 1:, j] / a[..., j, j][..., None]
+        a = a.at[..., j + 1:, :].add(-f[..., :, None] * a[..., j, None, :])
+        b = b.at[..., j + 1:].add(-f * b[..., j, None])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (b[..., i] - sum(a[..., i, k] * x[k] for k in range(i + 1, n))) / a[..., i, i]
+    return jnp.stack(x, axis=-1)
+
+
 def _over_batch(fn):
     """fn(z, theta, model) of one joint and angle -> over joints (axis 0: z, theta, model)
     and chains (axis 1: z, theta): every lane (joint, chain) at its own angle."""
@@ -217,7 +240,7 @@ def _compacted(settings, models, theta, data, state, small, plain, max_steps, rt
         # the written-out Cholesky (the chunk's run the same, pairwise 1.002x), and a second
         # copy of that in the program cost 1.5-2 s of its compile (10.5-10.7 against 12.9-13.0
         # s, 2026-12-22)
-        return jnp.linalg.solve(a, b[..., None])[..., 0]
+        return pivoted_solve(a, b)
 
     def round_(c):
         st_f, passes = c
@@ -359,7 +382,7 @@ def sweep(models: Model, settings, atol, roots: bool = False):
             budget = jnp.where(fresh, cap, max(settings.max_steps // 4, 2))
             z1, jac, done, it, lane = _solve_angle(settings, models, at, guess, mu0, ~first,
                                                    active, budget, settings.rtol, atol)
-            v1 = -jnp.linalg.solve(jac[..., :-1], jac[..., -1:])[..., 0]
+            v1 = -pivoted_solve(jac[..., :-1], jac[..., -1])
             good = active & done & jnp.all(jnp.isfinite(v1), axis=-1)
             give_up = active & ~good & (level >= top)
             moved = good | give_up  # a lane that gives up ends the interval, flagged

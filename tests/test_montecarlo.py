@@ -59,6 +59,31 @@ def test_vmapped_batch_equals_single_simulations(spec, params, mc_reference, qs_
     assert mc_reference.samples["peak_to_peak"].min() > 1e-4  # a real irregularity
 
 
+def test_chunks_run_side_by_side_give_the_one_at_a_time_numbers(spec, params, mc_reference,
+                                                                  monkeypatch):
+    """The batched quasi-static engine's chunks run one a core, each from its own thread
+    (``chunk_threads``: its program has no LAPACK call, whose kernels deadlock two at a time
+    in jaxlib 0.10.2), and the run's numbers are the same, in the same order, as chunks run
+    one at a time: exactly, each chunk is the same program on the same inputs.  Paths whose
+    programs call LAPACK (the dynamic path, the per-joint engine, the clearance model's) run
+    one chunk at a time."""
+    from rzeppa_jax.contact import ClearanceContact
+
+    cores = len(os.sched_getaffinity(0))
+    assert mc.chunk_threads(params, rz.QuasiStaticSettings()) == cores
+    assert mc_reference.ok.all()
+    for p, st in ((params, rz.SolverSettings()),
+                  (params, rz.QuasiStaticSettings(engine="per-joint")),
+                  (params, rz.QuasiStaticSettings(robust=True)),
+                  (rz.JointParams(contact=ClearanceContact()), rz.QuasiStaticSettings())):
+        assert mc.chunk_threads(p, st) == 1
+    monkeypatch.setattr(mc, "chunk_threads", lambda *a, **k: 1)
+    serial = mc.monte_carlo(spec, 8, SEED, BETA, params, chunk_size=CHUNK)
+    for name in mc.METRICS:
+        np.testing.assert_array_equal(serial.samples[name], mc_reference.samples[name])
+    np.testing.assert_array_equal(serial.xi, mc_reference.xi)
+
+
 @pytest.mark.slow  # stage 2: a second process compiles the batch for two devices (~2 min cold)
 def test_same_numbers_on_two_forced_host_devices(tmp_path, mc_reference):
     """The same seed on 2 (forced host) devices gives the numbers of 1 device: each sample's
