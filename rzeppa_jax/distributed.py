@@ -209,3 +209,24 @@ def broadcast(x):
     from jax.experimental import multihost_utils
 
     return np.asarray(multihost_utils.broadcast_one_to_all(np.asarray(x)))
+
+
+def chunk_threads(params, settings, devices=None) -> int:
+    """How many chunks run at once, each from its own thread: one a core where the chunk's
+    program calls no LAPACK kernel (the batched quasi-static engine, value only: its solves
+    are written out, ``qs_batched.pivoted_solve``) on one device in one process, else 1.
+    jaxlib 0.10.2's batched LAPACK kernels wait on the thread pool they run on, and two at
+    once deadlock it (experiments/lapack_deadlock.py); XLA runs one chunk's program on about
+    one core, so the second core otherwise idles.  Measured on this 2-core machine, the
+    paper's tolerances, 15 deg, chunks of 16: 7,578 against 5,225 samples a minute in the
+    same process (1.54x, the same answers; docs/performance.md)."""
+    import jax
+
+    from .quasistatic import QuasiStaticSettings
+
+    n_devices = len(jax.devices() if devices is None else devices)
+    if (not isinstance(settings, QuasiStaticSettings) or n_devices > 1
+            or jax.process_count() > 1
+            or not settings.batched_engine(params)):  # reads .contact.hints only
+        return 1
+    return max(1, len(os.sched_getaffinity(0)))

@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -34,6 +33,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import _io, distributed, metrics
+from .distributed import chunk_threads
 from . import progress as _progress
 from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from .kinematics import make_model
@@ -374,25 +374,6 @@ def _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks, chu
         pool.shutdown()
     bar.close()
     return parts
-
-
-def chunk_threads(params, settings, devices=None) -> int:
-    """How many chunks run at once, each from its own thread: one a core where the chunk's
-    program calls no LAPACK kernel (the batched quasi-static engine, value only: its solves
-    are written out, ``qs_batched.pivoted_solve``) on one device in one process, else 1.
-    jaxlib 0.10.2's batched LAPACK kernels wait on the thread pool they run on, and two at
-    once deadlock it (experiments/lapack_deadlock.py); XLA runs one chunk's program on about
-    one core, so the second core otherwise idles.  Measured on this 2-core machine, the
-    paper's tolerances, 15 deg, chunks of 16: 7,578 against 5,225 samples a minute in the
-    same process (1.54x, the same answers; docs/performance.md)."""
-    from .quasistatic import QuasiStaticSettings
-
-    n_devices = len(jax.devices() if devices is None else devices)
-    if (not isinstance(settings, QuasiStaticSettings) or n_devices > 1
-            or jax.process_count() > 1
-            or not settings.batched_engine(params)):  # reads .contact.hints only
-        return 1
-    return max(1, len(os.sched_getaffinity(0)))
 
 
 # samples per device in one call of the fallback (a chunk rarely has more failures: 2 of 160
