@@ -235,20 +235,15 @@ def _compacted(settings, models, theta, data, state, small, plain, max_steps, rt
     joint = jnp.arange(size) // shape[1]
     evaluate = jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, 0, 0))
 
-    def lu_solve(a, b):
-        # LAPACK's LU here: over a quarter of the lanes its per-matrix calls cost as little as
-        # the written-out Cholesky (the chunk's run the same, pairwise 1.002x), and a second
-        # copy of that in the program cost 1.5-2 s of its compile (10.5-10.7 against 12.9-13.0
-        # s, 2026-12-22)
-        return pivoted_solve(a, b)
-
     def round_(c):
         st_f, passes = c
         pick = jnp.argsort(~_live(st_f, max_steps), stable=True)[:small]
         sub_models = jax.tree.map(lambda x: x[joint[pick]], models)
         sub_data = jax.tree.map(lambda x: x[pick], data_f)
+        # the normal equations by the sweep's pivoted_solve, not a second written-out Cholesky
+        # (which cost 1.5-2 s of compile, 2026-12-22) nor LAPACK (no LAPACK in the sweep)
         one_pass = _pass(lambda zt: evaluate(zt, theta_f[pick], sub_models, sub_data), plain,
-                         max_steps, rtol, atol, lu_solve)
+                         max_steps, rtol, atol, pivoted_solve)
         sub, k = jax.lax.while_loop(lambda c: jnp.any(_live(c[0], max_steps)),
                                     lambda c: (one_pass(c[0]), c[1] + 1),
                                     (jax.tree.map(lambda x: x[pick], st_f),
