@@ -7,7 +7,8 @@ at a far denser grid (issue 18's second defect: the sharp extrema where a ball u
 
 Each sweep is the batched engine's (``QuasiStaticSettings(samples_per_revolution=...)``), so
 the coarse grids are exact subsets of the dense one (every 16th angle of 2,048 is one of the
-128); a joint whose dense sweep fails is reported and left out of the statistics.
+128); a joint whose dense sweep fails is reported and left out of the statistics.  Also the
+128-angle sweep with the refinement between the samples (``QuasiStaticSettings(refine=True)``).
 Populations as ``experiments/ab_qs_engine.py``'s, 15 deg.
 """
 
@@ -37,6 +38,19 @@ def sweep(spec, xi, beta, n):
     return np.asarray(r)[:, :-1], np.asarray(ok)
 
 
+def refined(spec, xi, beta):
+    """Each joint's (hi, lo) at 128 angles with the refinement between the samples
+    (``QuasiStaticSettings(refine=True)``, ``rzeppa_jax.qs_extrema``)."""
+    st = rz.QuasiStaticSettings(refine=True)
+    models = lambda xi: jax.vmap(lambda x: make_model(rz.JointParams(), spec.scale(x), beta))(  # noqa: E731
+        xi)
+    t = time.perf_counter()
+    _, ok, hi, lo = jax.block_until_ready(jax.jit(lambda xi: st.extremes_batch(models(xi)))(xi))
+    print(f"  128 angles refined: {time.perf_counter() - t:.1f} s with compile, "
+          f"{int(ok.sum())}/{ok.size} converged", flush=True)
+    return np.asarray(hi), np.asarray(lo)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--population", choices=sorted(POPULATIONS), default="inclination")
@@ -63,6 +77,10 @@ def main():
     for n in (128, 256, 512, 1024):
         d = 1 - np.ptp(dense[good][:, ::args.dense // n], axis=1) / ref
         print(f"| {n} | {d.mean():.2%} | {np.median(d):.2%} | {d.max():.2%} |")
+    hi, lo = refined(spec, xi, beta)
+    d = 1 - (hi - lo)[good] / ref
+    print(f"| 128 refined | {d.mean():.2%} | {np.median(d):.2%} | {d.max():.2%} | "
+          f"({int(np.sum(d > 0.002))} of {d.size} joints over 0.2 %)")
     worst = int(np.flatnonzero(good)[np.argmax(1 - np.ptp(coarse[good], axis=1) / ref)])
     fine, ok_f = sweep(spec, jax.tree.map(lambda x: x[worst:worst + 1], xi), beta, args.fine)
     f = fine[0]

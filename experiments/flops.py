@@ -20,7 +20,8 @@ side).  Those counts times the passes the sweep ran (``qs_batched.Passes``) give
 per joint: the useful flops (each lane's passes until it converged) and the executed ones
 (the batch iterates in lockstep: a converged lane is held, its arithmetic done and
 discarded, while more than a quarter of the lanes run; the lanes left then iterate in a
-batch of that quarter, ``qs_batched.compact_size``, until the slowest converges).  Halved
+batch of that quarter while more than 1/32 of the batch runs, and the last in a batch of
+that 1/32, ``qs_batched.compact_sizes``, until the slowest converges).  Halved
 retries are in the passes, not in the per-angle term (rare: none in most chunks of the
 paper's tolerances).
 
@@ -146,10 +147,11 @@ def main():
     wall = statistics.median(times)
     lockstep = int(np.sum(passes.lockstep))
     lanes = np.asarray(passes.lanes)  # (steps, joints, chains)
-    # lane-passes computed: the whole batch's passes, and the compacted batch's
-    small = qs_batched.compact_size(args.chunk * chains)
+    # lane-passes computed: the whole batch's passes, and the two compacted batches'
+    small, narrow = qs_batched.compact_sizes(args.chunk * chains)
     whole_lanes = lockstep * chains  # per joint
-    compact_lanes = int(np.sum(passes.compact)) * small / args.chunk
+    compact_lanes = (int(np.sum(passes.compact)) * small
+                     + int(np.sum(passes.narrow)) * narrow) / args.chunk
     computed = whole_lanes + compact_lanes
 
     model = make_model(params, spec.scale(jax.tree.map(lambda a: a[0], xi)), beta)
@@ -169,8 +171,9 @@ def main():
           f"{per_angle / 1e3:.1f} kflop (LAPACK's LU {lu_flops() / 1e3:.2f} of it)")
     print(f"  passes per joint: useful {lanes.sum() / args.chunk:.0f} (mean per lane and angle "
           f"{lanes.sum() / lanes.size:.2f}), executed {computed:.0f} ({lockstep} passes of "
-          f"the whole batch and {int(np.sum(passes.compact))} of {small} lanes per chain "
-          f"step sequence; {computed * args.chunk / lanes.sum():.2f}x)")
+          f"the whole batch, {int(np.sum(passes.compact))} of {small} lanes and "
+          f"{int(np.sum(passes.narrow))} of {narrow} per chain step sequence; "
+          f"{computed * args.chunk / lanes.sum():.2f}x)")
     print(f"  flops per sweep (one joint): useful {useful / 1e6:.1f} Mflop, executed "
           f"{executed / 1e6:.1f} Mflop")
     print(f"  chunk: {wall:.3f} s median of {args.repeats} (cpu / wall "

@@ -71,6 +71,9 @@ VARIANTS = {
     "batched": {},
     "batched-dense": {"jacobian": "dense"},
     "per-joint": {"engine": "per-joint"},
+    # the default engine with Monte Carlo's extrema looked for between the samples too
+    # (``QuasiStaticSettings.refine``, ``rzeppa_jax.qs_extrema``)
+    "batched-refined": {"refine": True},
 }
 
 

@@ -179,8 +179,8 @@ def _solver(solver: dict):
         if key == "integrator":
             v = _choice("solver", key, solver.get(key, dyn.solver), sorted(SOLVERS))
             skw["solver"] = v
-        elif key == "inertial":
-            v = solver.get(key, qs.inertial)
+        elif key in ("inertial", "refine"):
+            v = solver.get(key, getattr(qs, key))
             if not isinstance(v, bool):
                 raise _bad("solver", key, v)
             qkw[key] = v

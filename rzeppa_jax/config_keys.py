@@ -84,6 +84,7 @@ SOLVER_KEYS = {
     "samples_per_revolution": int,  # both (defaults 360 dynamic, 128 quasistatic)
     "max_steps": int,  # dynamic only
     "inertial": bool,  # quasistatic only: include the inertial loads of steady rotation
+    "refine": bool,  # quasistatic only: Monte Carlo's extrema looked for between the samples
 }
 METHODS = [m.value for m in Method]
 SOLVER_DOC = {
@@ -99,6 +100,8 @@ SOLVER_DOC = {
     "quasistatic)",
     "max_steps": "dynamic: step limit of the whole run",
     "inertial": "quasistatic: include the inertial loads of steady rotation",
+    "refine": "quasistatic: Monte Carlo's peak-to-peak and max |r| also between the samples "
+    "(slower)",
 }
 # [tolerances] (Monte Carlo, allocation): half-width per error type, one number for all six
 # windows / grooves or a list of six; default: the paper's error sizes (ToleranceSpec.paper).
@@ -179,7 +182,8 @@ def _allowed_words(section: str, key: str) -> str:
                 "window / groove, j = 0..5 at j x 60 deg)")
     if section == "solver":
         return {"method": ", ".join(METHODS), "integrator": ", ".join(sorted(SOLVERS)),
-                "inertial": "true, false"}.get(key) or DYNAMIC_LIMITS[key][1]
+                "inertial": "true, false", "refine": "true, false"}.get(key) \
+            or DYNAMIC_LIMITS[key][1]
     if section == "tolerances":
         if key == "distribution":
             return "uniform, normal"
@@ -226,7 +230,7 @@ def _build_keys() -> dict:
         add("errors", key, unit, [0.0] * N_BALLS, ERROR_DOC[key])
     d, q = SolverSettings(), QuasiStaticSettings()
     solver_defaults = {"method": Method.DYNAMIC.value, "integrator": d.solver,
-                       "inertial": q.inertial}
+                       "inertial": q.inertial, "refine": q.refine}
     for key in SOLVER_KEYS:
         add("solver", key, "-", solver_defaults.get(key, getattr(d, key, None)),
             SOLVER_DOC[key])

@@ -173,8 +173,9 @@ def _evaluate_batch(params, spec: ToleranceSpec, beta, settings, key_data, idx):
     key = jax.random.wrap_key_data(key_data)
     xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(key, i)))(idx)
     models = jax.vmap(lambda x: make_model(params, spec.scale(x), beta))(xi)
-    r, ok = settings.irregularity_batch(models)
+    r, ok, hi, lo = settings.extremes_batch(models)
     out = jax.vmap(lambda rr: signal_metrics(rr, settings.samples_per_revolution))(r)
+    out["peak_to_peak"], out["max_abs"] = hi - lo, jnp.maximum(hi, -lo)  # between samples too
     out["ok"] = ok & jnp.all(jnp.isfinite(r), axis=-1)
     out["xi"] = jax.vmap(errors_to_flat)(xi)
     return out

@@ -39,7 +39,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
 from .kinematics import TWIST, Model
 from .state import STATE_SCALE, start_guess
@@ -66,6 +65,10 @@ CONTRACTION = 0.1
 # the lanes of a batch iterate together while more than this fraction of them still run,
 # the rest gathered into a batch that small (``_solve_angle``)
 COMPACT = 0.25
+# and the few slowest of those (a ball unloading: Newton converges slowly where a spring's
+# stiffness vanishes, 10-60 passes) in a batch smaller still: a pass over 64 lanes cost 2.5x
+# one over 8 (XLA's per-operation cost dominates such batches)
+NARROW = 1.0 / 32.0
 
 
 def value_and_jacobian(residual, z, theta, model):
@@ -223,35 +226,51 @@ def _pass(evaluate, plain, max_steps, rtol, atol, solve=spd_solve):
     return newton_pass
 
 
-def _compacted(settings, models, theta, data, state, small, plain, max_steps, rtol, atol):
-    """``_solve_angle``'s second phase: the lanes of ``state`` (joints, chains, ...) still
-    live, ``small`` at a time (the live ones first, the rest of the batch filled with held
-    lanes), each batch iterated until every lane in it converged or spent its passes, and
-    put back; returns the state and the passes run."""
-    shape = state.z.shape[:2]
-    size = shape[0] * shape[1]
-    flat = lambda x: x.reshape((size,) + x.shape[2:])  # noqa: E731
-    theta_f, data_f = flat(theta), jax.tree.map(flat, data)
-    joint = jnp.arange(size) // shape[1]
-    evaluate = jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, 0, 0))
+def _rounds(evaluate, lanes, st_f, sizes, plain, max_steps, rtol, atol):
+    """The live lanes of a flat pass state ``st_f`` (lanes, ...), ``sizes[0]`` at a time (the
+    live ones first, the batch filled with held lanes), each batch iterated until at most
+    ``sizes[1]`` of its lanes run (none, at the last size), those then iterated the same way
+    at the next size, and put back; G and G_z from ``evaluate(zt, *lane inputs)`` with the
+    per-lane inputs ``lanes`` (a pytree, leading axis the lanes).  Returns the state and the
+    passes run at each size."""
+    small, rest = sizes[0], sizes[1:]
+    stop = rest[0] if rest else 0
 
     def round_(c):
         st_f, passes = c
         pick = jnp.argsort(~_live(st_f, max_steps), stable=True)[:small]
-        sub_models = jax.tree.map(lambda x: x[joint[pick]], models)
-        sub_data = jax.tree.map(lambda x: x[pick], data_f)
+        args = jax.tree.map(lambda x: x[pick], lanes)
         # the normal equations by the sweep's pivoted_solve, not a second written-out Cholesky
         # (which cost 1.5-2 s of compile, 2026-12-22) nor LAPACK (no LAPACK in the sweep)
-        one_pass = _pass(lambda zt: evaluate(zt, theta_f[pick], sub_models, sub_data), plain,
-                         max_steps, rtol, atol, pivoted_solve)
-        sub, k = jax.lax.while_loop(lambda c: jnp.any(_live(c[0], max_steps)),
+        one_pass = _pass(lambda zt: evaluate(zt, *args), plain, max_steps, rtol, atol,
+                         pivoted_solve)
+        sub, k = jax.lax.while_loop(lambda c: jnp.sum(_live(c[0], max_steps)) > stop,
                                     lambda c: (one_pass(c[0]), c[1] + 1),
                                     (jax.tree.map(lambda x: x[pick], st_f),
                                      jnp.zeros((), jnp.int32)))
-        return jax.tree.map(lambda x, y: x.at[pick].set(y), st_f, sub), passes + k
+        ks = (k,)
+        if rest:
+            sub, more = _rounds(evaluate, args, sub, rest, plain, max_steps, rtol, atol)
+            ks = ks + more
+        return (jax.tree.map(lambda x, y: x.at[pick].set(y), st_f, sub),
+                tuple(p + q for p, q in zip(passes, ks)))
 
-    st_f, passes = jax.lax.while_loop(lambda c: jnp.any(_live(c[0], max_steps)), round_,
-                                      (jax.tree.map(flat, state), jnp.zeros((), jnp.int32)))
+    return jax.lax.while_loop(lambda c: jnp.any(_live(c[0], max_steps)), round_,
+                              (st_f, (jnp.zeros((), jnp.int32),) * len(sizes)))
+
+
+def _compacted(settings, models, theta, data, state, sizes, plain, max_steps, rtol, atol):
+    """``_solve_angle``'s second phase: the lanes of ``state`` (joints, chains, ...) still
+    live, in batches of ``sizes`` (``_rounds``); returns the state and the passes run at
+    each size."""
+    shape = state.z.shape[:2]
+    size = shape[0] * shape[1]
+    flat = lambda x: x.reshape((size,) + x.shape[2:])  # noqa: E731
+    joint = jnp.arange(size) // shape[1]
+    lanes = (flat(theta), jax.tree.map(lambda x: x[joint], models), jax.tree.map(flat, data))
+    evaluate = jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, 0, 0))
+    st_f, passes = _rounds(evaluate, lanes, jax.tree.map(flat, state), sizes, plain,
+                           max_steps, rtol, atol)
     return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), st_f), passes
 
 
@@ -260,8 +279,8 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
     at each lane's angle theta (joints, chains), the lanes where ``active`` is false held as
     converged; returns (z, [G_z | G_theta], converged, passes, lane passes) (each lane's
     first pass only evaluates G and its Jacobian at z; passes: (the batch's full-width
-    passes, the compacted passes, below); lane passes: each lane's own, those it ran before
-    it converged, (joints, chains); a lane runs at most ``max_steps`` + 1 passes).
+    passes, the two compacted batches' passes, below); lane passes: each lane's own, those
+    it ran before it converged, (joints, chains); a lane runs at most ``max_steps`` + 1 passes).
 
     Each pass solves (J^T J + mu D) d = -J^T G (D = diag J^T J; mu ~ 0 is Newton's step) and
     evaluates G and its Jacobian at z + length d: accepted if Armijo's test holds (|G|^2
@@ -278,12 +297,14 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
     once after it, at the last iterate (``settings._angle_rate``).
 
     The lanes iterate together while more than ``COMPACT`` of them (a fraction) still run;
-    then the ones left are gathered into a batch that small and iterated there (again until
-    each converges or spends its passes; more rounds if more were left), so that the few
+    then the ones left are gathered into a batch that small and iterated there while more
+    than ``NARROW`` of the whole batch run, and the last few in a batch of that many, until
+    each converges or spends its passes (more rounds if more were left), so that the few
     slow lanes of a batch (where a ball unloads) no longer hold every lane's arithmetic."""
     data = jax.vmap(jax.vmap(settings._angle_data, in_axes=(None, 0)))(models, theta)
     shape, n = z.shape[:2], z.shape[-1]
-    small = compact_size(shape[0] * shape[1])
+    sizes = compact_sizes(shape[0] * shape[1])
+    small = sizes[0]
     state = _PassState(z, jnp.zeros_like(z), jnp.broadcast_to(jnp.eye(n), shape + (n, n)),
                        jnp.full(shape, mu0), jnp.ones(shape), ~active,
                        jnp.zeros(shape, jnp.int32), jnp.full(shape, jnp.inf))
@@ -293,26 +314,27 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
     state, full_passes = jax.lax.while_loop(  # the whole batch while many lanes run
         lambda c: jnp.sum(_live(c[0], max_steps)) > small, lambda c: (one_pass(c[0]), c[1] + 1),
         (state, jnp.zeros((), jnp.int32)))
-    state, compact_passes = _compacted(settings, models, theta, data, state, small, plain,
+    state, compact_passes = _compacted(settings, models, theta, data, state, sizes, plain,
                                        max_steps, rtol, atol)
     g_theta = _over_batch(settings._angle_rate)(state.z, theta, models)
     return (state.z, jnp.concatenate([state.jac, g_theta[..., None]], axis=-1), state.done,
-            (full_passes, compact_passes), state.lane)
+            (full_passes,) + compact_passes, state.lane)
 
 
 class Passes(NamedTuple):
     """Newton passes of a sweep at each step of its chains (one pass: G and G_z of every
     lane it holds, then a linear solve per lane), with its halved retries.  ``lockstep``
     (n / chains,): the passes over the whole batch (every lane computed, the converged ones
-    held); ``compact`` (n / chains,): the passes over the compacted batch of
-    ``compact_size(joints * chains)`` lanes (``_solve_angle``); ``lanes`` (n / chains,
+    held); ``compact`` and ``narrow`` (n / chains,): the passes over the compacted batches
+    of ``compact_sizes(joints * chains)`` lanes (``_solve_angle``); ``lanes`` (n / chains,
     joints, chains): the passes each lane ran before it converged.  The lanes computed,
-    ``lockstep.sum() * joints * chains + compact.sum() * compact_size``, over
-    ``lanes.sum()`` is the work the batch spends on lanes that wait
+    ``lockstep.sum() * joints * chains + compact.sum() * sizes[0] + narrow.sum() *
+    sizes[1]``, over ``lanes.sum()`` is the work the batch spends on lanes that wait
     (``experiments/flops.py``)."""
 
     lockstep: jax.Array
     compact: jax.Array
+    narrow: jax.Array
     lanes: jax.Array
 
 
@@ -321,13 +343,18 @@ def compact_size(lanes: int) -> int:
     return max(1, int(COMPACT * lanes))
 
 
+def compact_sizes(lanes: int) -> tuple[int, int]:
+    """The two compacted batches' lanes, for a batch of ``lanes`` (``_solve_angle``)."""
+    return compact_size(lanes), max(1, int(NARROW * lanes))
+
+
 def angles(settings):
     """The sweep's input angles, (chains, n / chains): chain c runs over consecutive ones."""
     n, c = settings.samples_per_revolution, settings.chains
     return (2.0 * math.pi / n) * jnp.arange(n).reshape(c, n // c)
 
 
-def sweep(models: Model, settings, atol, roots: bool = False):
+def sweep(models: Model, settings, atol, roots: bool = False, path: bool = False):
     """Equilibria at the n angles of one revolution for a batch of joints (``models``: a
     ``Model`` with a leading batch axis, e.g. ``jax.vmap(make_model)``; ``settings`` the
     ``QuasiStaticSettings``, whose functions give each pass its G and G_z; ``atol`` Newton's
@@ -335,27 +362,50 @@ def sweep(models: Model, settings, atol, roots: bool = False):
     irregularity (joints, n), whether every angle of each joint converged (joints,) and the
     Newton passes at each step of the chains (``Passes``: the whole batch's, the compacted
     batch's, and each lane's own); with ``roots``, also the roots z (joints, n, 15) and
-    [G_z | G_theta] there (joints, n, 15, 16), in angle order, for ``rates_at_roots``."""
-    n, c = settings.samples_per_revolution, settings.chains
+    [G_z | G_theta] there (joints, n, 15, 16), in angle order, for ``rates_at_roots``; with
+    ``path`` (and not ``roots``), the roots z and the path rates z' (joints, n, 15) each, in
+    angle order, for ``refine_extrema``."""
     theta = angles(settings)
-    hints = models.contact.hints
     start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
         models, theta[:, 0])
+    ok, out = _continue(models, settings, atol, theta, 2.0 * math.pi / theta.size, start,
+                        jnp.zeros_like(start), roots=roots, path=path)
+    r, its = _angle_order(out[0]), out[1]
+    ok = jnp.all(ok, axis=-1)
+    if roots or path:
+        return r, ok, its, _angle_order(out[2]), _angle_order(out[3])
+    return r, ok, its
+
+
+def _continue(models: Model, settings, atol, theta, dtheta, z, v, start=True,
+              roots: bool = False, path: bool = False, active=None):
+    """The continuation of ``sweep`` over lanes (joints, chains): lane (i, c) through the
+    angles ``theta[..., c, :]`` (shape (chains, steps) shared by the joints, or (joints,
+    chains, steps)), equally spaced by ``dtheta``, from z (joints, chains, 15) with the path
+    rate v there.  ``start`` (a bool, traced or not): z is a start guess at the first angle,
+    solved there by the damped search (``START_DAMPING``, the start's budget); else z is
+    already the root at the first angle and v its path rate, and the first step confirms it
+    (``qs_extrema``).  Returns whether each lane converged at every angle (joints, chains)
+    and the scan's outputs at each angle: (r, ``Passes``) (+ (z, [G_z | G_theta]) with
+    ``roots``, + (z, z') with ``path``), and last, whether each lane has converged at every
+    angle up to that one.  ``active`` (joints, chains), if given: the lanes to run; the
+    others are held where they start (no pass computes them once the compacted batch holds
+    the live lanes)."""
+    hints = models.contact.hints
     # the start's budget: the per-joint engine's trust region and Newton together
     first_steps = settings.max_steps * (hints.trust_region_steps + 1)
-    dtheta = 2.0 * math.pi / n
-    lanes = start.shape[:2]
+    lanes = z.shape[:2]
 
     def step(carry, j):
         z, v, ok = carry
-        first = j == 0
+        first = (j == 0) & start
         mu0 = jnp.where(first, START_DAMPING, NEWTON_DAMPING)
         cap = jnp.where(first, first_steps, settings.max_steps)
         # the interval from the last angle to this one (none at the start); a lane whose
         # solve fails tries again from its last root in half the step, down to 2^-MAX_HALVINGS
         # of it, and grows the step again after a success
-        theta0 = theta[:, jnp.maximum(j - 1, 0)]
-        span = jnp.where(first, 0.0, dtheta)
+        theta0 = theta[..., jnp.maximum(j - 1, 0)]
+        span = jnp.where(j == 0, 0.0, dtheta)
         top = jnp.where(first, 0, MAX_HALVINGS)
 
         def sub_cond(s):
@@ -370,7 +420,8 @@ def sweep(models: Model, settings, atol, roots: bool = False):
             # iterations at a third of the steps, against 7)
             guess = z + v * ((target - pos) * span)[..., None]
             # the grid angle itself at the end of the interval (not theta0 + span: round-off)
-            at = jnp.where(target == 1.0, theta[:, j], theta0 + target * span)
+            at = jnp.broadcast_to(jnp.where(target == 1.0, theta[..., j], theta0 + target * span),
+                                  lanes)
             # a retry's budget is a quarter of the step's: it starts from a root, half as far;
             # a lane that cannot converge holds the compacted batch meanwhile
             fresh = jnp.any(active & (level == 0))
@@ -384,27 +435,28 @@ def sweep(models: Model, settings, atol, roots: bool = False):
             out = (jnp.where(moved[..., None], z1, z), jnp.where(moved[..., None], v1, v),
                    jnp.where(good, target, jnp.where(give_up, 1.0, pos)),
                    jnp.where(good, jnp.maximum(level - 1, 0), level + (active & ~good)),
-                   ok & ~give_up, (its[0] + it[0], its[1] + it[1]), lane_its + lane)
+                   ok & ~give_up, tuple(a + b for a, b in zip(its, it)), lane_its + lane)
             if roots:  # the Jacobian at the root, for the gradient (rates_at_roots)
                 out = out + (jnp.where(moved[..., None, None], jac, s[7]),)
             return out
 
-        init = (z, v, jnp.zeros(lanes), jnp.zeros(lanes, jnp.int32), ok,
-                (jnp.zeros((), jnp.int32),) * 2, jnp.zeros(lanes, jnp.int32))
+        pos = jnp.zeros(lanes) if active is None else jnp.where(active, 0.0, 1.0)
+        init = (z, v, pos, jnp.zeros(lanes, jnp.int32), ok,
+                (jnp.zeros((), jnp.int32),) * 3, jnp.zeros(lanes, jnp.int32))
         if roots:
             init = init + (jnp.zeros(z.shape + (z.shape[-1] + 1,)),)
         s = jax.lax.while_loop(sub_cond, sub_body, init)
         z1, v1, ok = s[0], s[1], s[4]
-        out = (STATE_SCALE * v1[..., TWIST], Passes(*s[5], s[6])) + ((z1, s[7]) if roots else ())
-        return (z1, v1, ok), out
+        out = (STATE_SCALE * v1[..., TWIST], Passes(*s[5], s[6]))
+        if roots:
+            out = out + (z1, s[7])
+        elif path:
+            out = out + (z1, v1)
+        return (z1, v1, ok), out + (ok,)
 
-    init = (start, jnp.zeros_like(start), jnp.ones(lanes, bool))
-    (_, _, ok), out = jax.lax.scan(step, init, jnp.arange(n // c))
-
-    r, its = _angle_order(out[0]), out[1]
-    if roots:
-        return r, jnp.all(ok, axis=-1), its, _angle_order(out[2]), _angle_order(out[3])
-    return r, jnp.all(ok, axis=-1), its
+    init = (z, v, jnp.ones(lanes, bool))
+    (_, _, ok), out = jax.lax.scan(step, init, jnp.arange(theta.shape[-1]))
+    return ok, out
 
 
 def _angle_order(x):
@@ -412,55 +464,3 @@ def _angle_order(x):
     of the angles (``angles``: chain-major)."""
     x = jnp.moveaxis(x, 0, 2)
     return x.reshape(x.shape[:1] + (x.shape[1] * x.shape[2],) + x.shape[3:])
-
-
-def rates_at_roots(residual, model: Model, theta, z, jac):
-    """The irregularity of one joint at its roots z (n, 15) at the angles theta (n,), with
-    [G_z | G_theta] there (n, 15, 16) (``sweep(..., roots=True)``), differentiable with
-    respect to ``model`` by the implicit function theorem and free of loops: the gradient
-    program differentiates no solver.
-
-    The value is the path rate's twist, r = s e^T v with v = -G_z^{-1} G_theta from the
-    Jacobian given.  Its derivative: v solves H = G_z v + G_theta = 0, so dv = -G_z^{-1} dH
-    (v held in H) and dr = -s lambda^T dH, lambda = G_z^{-T} e, where dH carries the model's
-    own change and the root's, dz = -G_z^{-1} G_p dp.  Both come from one expression whose
-    value is r and whose first derivative is exactly that: the root moved by the tangent of
-    one Newton correction, z1 = z - G_z^{-1} (G - G held), H at z1 as one Jacobian-vector
-    product of the residual along (v, 1), and r = s e^T (v - G_z^{-1} (H - H held)).  The
-    reverse pass then costs one such product's and one residual's, against a dense
-    Jacobian's 16 tangents before (measured in ``experiments/alloc_gradient.py``)."""
-    def one(th, z0, j0):
-        z0, j0 = jax.lax.stop_gradient((z0, j0))
-        gz = j0[:, :-1]
-        g = residual(z0, th, model)
-        # G_z factorised once, and each solve's right-hand side from the one before: every
-        # LAPACK call of the program then waits for the one before it.  jaxlib 0.10.2's
-        # batched LAPACK kernels wait on the thread pool they run on, and two at the same
-        # time (two independent factorisations of 2,048 lanes) deadlocked it at random here
-        # (0 % CPU, in lapack_dtrsm_ffi's ParallelBatchMap; experiments/lapack_deadlock.py)
-        lu = jsl.lu_factor(gz)
-        x = jsl.lu_solve(lu, jnp.stack([-j0[:, -1], g - jax.lax.stop_gradient(g)], 1))
-        v = jax.lax.stop_gradient(x[:, 0])
-        _, h = jax.jvp(lambda zz, tt: residual(zz, tt, model), (z0 - x[:, 1], th),
-                       (v, jnp.ones_like(th)))
-        dv = jsl.lu_solve(lu, h - jax.lax.stop_gradient(h))
-        return STATE_SCALE * (v[TWIST] - dv[TWIST])
-
-    return jax.vmap(one)(theta, z, jac)
-
-
-def rates_at_roots_dense(residual, model: Model, theta, z, jac):
-    """``rates_at_roots`` as it was before 2026-12-22 (``QuasiStaticSettings.gradient`` =
-    "dense", kept for the same-run comparison of ``experiments/bench_montecarlo.py``): the
-    same value and first derivative, the rate evaluated from a dense [G_z | G_theta]
-    (``value_and_jacobian``, 16 tangents) at the root moved by the tangent of one Newton
-    correction, so that the reverse pass differentiates the whole Jacobian."""
-    def one(th, z0, j0):
-        z0, j0 = jax.lax.stop_gradient((z0, j0))
-        g = residual(z0, th, model)
-        z1 = z0 - jnp.linalg.solve(j0[:, :-1], g - jax.lax.stop_gradient(g))
-        _, jac1 = value_and_jacobian(residual, z1, th, model)
-        v = -jnp.linalg.solve(jac1[:, :-1], jac1[:, -1])
-        return STATE_SCALE * v[TWIST]
-
-    return jax.vmap(one)(theta, z, jac)

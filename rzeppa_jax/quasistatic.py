@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
-from . import qs_batched
+from . import qs_batched, qs_extrema, qs_roots
 from .dynamics import observe
 from .errors import Errors
 from .kinematics import CAGE, TWIST, CageSupport, Model, make_model, static_forces
@@ -88,9 +88,15 @@ class QuasiStaticSettings(AbstractSolutionPath):
         2026-12-21; any contact model).  Figures: docs/performance.md.
     gradient: how the allocation's gradient is taken at the roots (``rates_at_roots``):
         "tangent" (default) differentiates one Jacobian-vector product of the residual
-        (``qs_batched.rates_at_roots``), "dense" the whole [G_z | G_theta] (the program
-        before 2026-12-22, ``qs_batched.rates_at_roots_dense``); the same gradient to
+        (``qs_roots.rates_at_roots``), "dense" the whole [G_z | G_theta] (the program
+        before 2026-12-22, ``qs_roots.rates_at_roots_dense``); the same gradient to
         round-off.  Figures: docs/performance.md.
+    refine, refine_margin: Monte Carlo's peak-to-peak and max |r| looked for between the
+        samples too (``extremes_batch``, ``qs_extrema``; the batched engine): beside the
+        largest local maxima and smallest minima of r (as many as ``chains``) within
+        ``refine_margin`` of the sampled peak-to-peak of the extreme, in n / chains steps an
+        interval (16: those of 2,048 angles).  Off (default), the 128 samples alone are 6 %
+        low on average, 30 % at worst where a ball unloads; on, Monte Carlo is slower.
     robust: run the trust region from every continuation predictor, before Newton (2-5 steps
         more per angle).  Where a contact passes through zero load its stiffness vanishes and
         plain Newton from the predictor may creep without meeting the tolerance (measured: 1 of
@@ -104,6 +110,8 @@ class QuasiStaticSettings(AbstractSolutionPath):
     atol: float = 1e-8
     max_steps: int = eqx.field(static=True, default=64)
     chains: int = eqx.field(static=True, default=8)
+    refine: bool = eqx.field(static=True, default=False)
+    refine_margin: float = 0.25
     robust: bool = eqx.field(static=True, default=False)
     engine: str = eqx.field(static=True, default="batched")
     jacobian: str = eqx.field(static=True, default="per-ball")
@@ -139,6 +147,10 @@ class QuasiStaticSettings(AbstractSolutionPath):
             )
         if self.max_steps < 2:
             raise ValueError(f"QuasiStaticSettings.max_steps = {self.max_steps} must be >= 2")
+        m = self.refine_margin
+        if not isinstance(m, jax.core.Tracer) and not 0.0 <= float(m) <= 1.0:
+            raise ValueError(f"QuasiStaticSettings.refine_margin = {m}; allowed: a fraction "
+                             "of the peak-to-peak in [0, 1]")
 
     method: ClassVar[str] = "quasistatic"
 
@@ -158,6 +170,16 @@ class QuasiStaticSettings(AbstractSolutionPath):
             return super().irregularity_batch(models)
         r, ok, _ = qs_batched.sweep(models, self, _newton_atol(self, models))
         return jnp.concatenate([r, r[:, :1]], axis=1), ok
+
+    def extremes_batch(self, models: Model):
+        """``irregularity_batch`` and each joint's largest and smallest r, the extrema between
+        the samples refined (``refine``, ``qs_extrema.refine_extrema``); a refined step that
+        did not converge is left out, and the joint is not flagged for it."""
+        if not (self.refine and self.batched_engine(models)):
+            return super().extremes_batch(models)
+        r, ok, hi, lo, _, _ = qs_extrema.sweep_extrema(models, self, _newton_atol(self, models),
+                                                       self.refine_margin)
+        return jnp.concatenate([r, r[:, :1]], axis=1), ok, hi, lo
 
     def _residual(self, z, theta, model: Model, kin=None):
         """``residual`` with these settings' inertial loads: G(z, theta; model)."""
@@ -229,11 +251,11 @@ class QuasiStaticSettings(AbstractSolutionPath):
     def rates_at_roots(self, model: Model, z, jac):
         """One joint's irregularity (n + 1 samples, both ends) at its roots from
         ``roots_batch``, differentiable with respect to ``model`` by the implicit function
-        theorem without differentiating a solver (``qs_batched.rates_at_roots``): equal to
+        theorem without differentiating a solver (``qs_roots.rates_at_roots``): equal to
         ``irregularity``'s, value and gradient, to the solver's tolerance."""
         theta = qs_batched.angles(self).reshape(-1)
-        rates = (qs_batched.rates_at_roots if self.gradient == "tangent"
-                 else qs_batched.rates_at_roots_dense)
+        rates = (qs_roots.rates_at_roots if self.gradient == "tangent"
+                 else qs_roots.rates_at_roots_dense)
         r = rates(self._residual, model, theta, z, jac)
         return jnp.concatenate([r, r[:1]])
 

@@ -151,6 +151,13 @@ class AbstractSolutionPath(eqx.Module):
         ``irregularity`` vmapped, unless the path has a faster way (Monte Carlo's chunks)."""
         return jax.vmap(self.irregularity)(models)
 
+    def extremes_batch(self, models: Model):
+        """(r, ok, hi, lo) of a batch: ``irregularity_batch`` and each joint's largest and
+        smallest irregularity over the revolution (joints,), the path's own where it looks
+        between its samples (the quasi-static path's ``refine``), else r's at its samples."""
+        r, ok = self.irregularity_batch(models)
+        return r, ok, jnp.max(r, axis=-1), jnp.min(r, axis=-1)
+
     def fallback(self) -> AbstractSolutionPath | None:
         """A slower, more robust path that Monte Carlo re-solves a failed sample with, or
         None (the allocation does not use it yet)."""

@@ -309,7 +309,7 @@ def test_a_wrong_jacobian_or_gradient_setting_is_refused(field, allowed):
 
 
 def test_the_gradient_at_the_roots_equals_the_implicit_function_theorems():
-    """The allocation's gradient at the roots (``qs_batched.rates_at_roots``: reverse mode
+    """The allocation's gradient at the roots (``qs_roots.rates_at_roots``: reverse mode
     through one Jacobian-vector product of the residual and two linear solves, with values
     held by stop-gradients) against the implicit function theorem written out in forward
     mode: dz/dp = -G_z^-1 G_p, and with H(z, p) = G_z v + G_theta (v held), dr/dp = -s e^T
@@ -322,7 +322,7 @@ def test_the_gradient_at_the_roots_equals_the_implicit_function_theorems():
     asks of a new engine; a missing term (the root's motion, or G_z's change along the
     rate) changes entries by O(1) of their size.  The values of r equal the sweep's."""
     from rzeppa_jax import montecarlo as mc
-    from rzeppa_jax import qs_batched
+    from rzeppa_jax import qs_batched, qs_roots
     from rzeppa_jax.errors import errors_from_flat
     from rzeppa_jax.kinematics import TWIST, make_model
     from rzeppa_jax.state import STATE_SCALE
@@ -342,7 +342,7 @@ def test_the_gradient_at_the_roots_equals_the_implicit_function_theorems():
         z, jac = z[0], jac[0]
 
         def y(e):
-            r = qs_batched.rates_at_roots(g, model_of(e), theta, z, jac)
+            r = qs_roots.rates_at_roots(g, model_of(e), theta, z, jac)
             return weights @ r, r
 
         (_, r), grad = jax.value_and_grad(y, has_aux=True)(flat)
@@ -404,15 +404,15 @@ def test_each_lanes_pass_count_is_its_own_and_the_slow_lanes_finish_compacted():
     np.testing.assert_array_equal(lanes_b[:, 0], lanes_b[:, 1])
     for p, lanes in ((a, lanes_a), (b, lanes_b)):
         slowest = lanes.max(axis=(1, 2))
-        both = np.asarray(p.lockstep) + np.asarray(p.compact)
+        both = np.asarray(p.lockstep) + np.asarray(p.compact) + np.asarray(p.narrow)
         assert np.all(both >= slowest) and np.all(lanes >= 2)
     # joint 2 differs from joint 1: the two batches wait for different lanes somewhere
     assert not np.array_equal(lanes_a[:, 1], lanes_a[:, 0])
     # the start of each batch (no retry there; 8 lanes, compacted into 2 once at most 2 run,
-    # one round then) ran its slowest lane's passes
-    assert qs_batched.compact_size(8) == 2
+    # and into 1 once 1 does, one round each then) ran its slowest lane's passes
+    assert qs_batched.compact_sizes(8) == (2, 1)
     for p, lanes in ((a, lanes_a), (b, lanes_b)):
-        assert int(p.lockstep[0]) + int(p.compact[0]) == lanes[0].max()
+        assert int(p.lockstep[0]) + int(p.compact[0]) + int(p.narrow[0]) == lanes[0].max()
     # and somewhere the whole batch stopped before its slowest lane converged
     assert np.any(np.asarray(a.lockstep) < lanes_a.max(axis=(1, 2)))
 

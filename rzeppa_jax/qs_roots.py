@@ -1,0 +1,69 @@
+"""The irregularity of a joint at the batched sweep's roots, differentiable with respect to
+the joint by the implicit function theorem (the allocation's gradient, issue 18): the roots z
+and [G_z | G_theta] there come from ``qs_batched.sweep(..., roots=True)``, forward only, and
+these functions rebuild r from them with the roots' dependence on the errors held by
+stop-gradients, so that reverse mode sees one Jacobian-vector product of the residual and two
+linear solves per angle, no solver loop.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+from .kinematics import TWIST, Model
+from .qs_batched import value_and_jacobian
+from .state import STATE_SCALE
+
+
+def rates_at_roots(residual, model: Model, theta, z, jac):
+    """The irregularity of one joint at its roots z (n, 15) at the angles theta (n,), with
+    [G_z | G_theta] there (n, 15, 16) (``sweep(..., roots=True)``), differentiable with
+    respect to ``model`` by the implicit function theorem and free of loops: the gradient
+    program differentiates no solver.
+
+    The value is the path rate's twist, r = s e^T v with v = -G_z^{-1} G_theta from the
+    Jacobian given.  Its derivative: v solves H = G_z v + G_theta = 0, so dv = -G_z^{-1} dH
+    (v held in H) and dr = -s lambda^T dH, lambda = G_z^{-T} e, where dH carries the model's
+    own change and the root's, dz = -G_z^{-1} G_p dp.  Both come from one expression whose
+    value is r and whose first derivative is exactly that: the root moved by the tangent of
+    one Newton correction, z1 = z - G_z^{-1} (G - G held), H at z1 as one Jacobian-vector
+    product of the residual along (v, 1), and r = s e^T (v - G_z^{-1} (H - H held)).  The
+    reverse pass then costs one such product's and one residual's, against a dense
+    Jacobian's 16 tangents before (measured in ``experiments/alloc_gradient.py``)."""
+    def one(th, z0, j0):
+        z0, j0 = jax.lax.stop_gradient((z0, j0))
+        gz = j0[:, :-1]
+        g = residual(z0, th, model)
+        # G_z factorised once, and each solve's right-hand side from the one before: every
+        # LAPACK call of the program then waits for the one before it.  jaxlib 0.10.2's
+        # batched LAPACK kernels wait on the thread pool they run on, and two at the same
+        # time (two independent factorisations of 2,048 lanes) deadlocked it at random here
+        # (0 % CPU, in lapack_dtrsm_ffi's ParallelBatchMap; experiments/lapack_deadlock.py)
+        lu = jsl.lu_factor(gz)
+        x = jsl.lu_solve(lu, jnp.stack([-j0[:, -1], g - jax.lax.stop_gradient(g)], 1))
+        v = jax.lax.stop_gradient(x[:, 0])
+        _, h = jax.jvp(lambda zz, tt: residual(zz, tt, model), (z0 - x[:, 1], th),
+                       (v, jnp.ones_like(th)))
+        dv = jsl.lu_solve(lu, h - jax.lax.stop_gradient(h))
+        return STATE_SCALE * (v[TWIST] - dv[TWIST])
+
+    return jax.vmap(one)(theta, z, jac)
+
+
+def rates_at_roots_dense(residual, model: Model, theta, z, jac):
+    """``rates_at_roots`` as it was before 2026-12-22 (``QuasiStaticSettings.gradient`` =
+    "dense", kept for the same-run comparison of ``experiments/bench_montecarlo.py``): the
+    same value and first derivative, the rate evaluated from a dense [G_z | G_theta]
+    (``value_and_jacobian``, 16 tangents) at the root moved by the tangent of one Newton
+    correction, so that the reverse pass differentiates the whole Jacobian."""
+    def one(th, z0, j0):
+        z0, j0 = jax.lax.stop_gradient((z0, j0))
+        g = residual(z0, th, model)
+        z1 = z0 - jnp.linalg.solve(j0[:, :-1], g - jax.lax.stop_gradient(g))
+        _, jac1 = value_and_jacobian(residual, z1, th, model)
+        v = -jnp.linalg.solve(jac1[:, :-1], jac1[:, -1])
+        return STATE_SCALE * v[TWIST]
+
+    return jax.vmap(one)(theta, z, jac)
