@@ -7,7 +7,8 @@ times and the ratio to "batched-dense" at the same chunk size; and the allocatio
 program (value and gradient w.r.t. the 30 errors, ``allocate.SampleEvaluator``: the batched
 sweep, then the gradient at its roots) with the gradient taken either way
 (``QuasiStaticSettings.gradient``: "tangent", the default, or "dense", the program before
-2026-12-22), with the ratio to "dense" at the same chunk size.
+2026-12-22; "tangent" also with one chunk at a time, the evaluator's chunks otherwise running
+side by side, one a core), with the ratio to "dense" at the same chunk size.
 
     python experiments/bench_montecarlo.py            # quasi-static n = 256, dynamic n = 16
     python experiments/bench_montecarlo.py --quick    # fewer chunk sizes
@@ -126,15 +127,17 @@ def _gradient_rows(rows, args, params, beta, spec, key, loop_rate):
         return
     flat = np.stack([np.asarray(errors_to_flat(spec.sample(key, i))) for i in range(args.n)])
     dense = {}
-    for how in ("dense", "tangent"):
+    for how, threads in (("dense", None), ("tangent", 1), ("tangent", None)):
         st = rz.QuasiStaticSettings(gradient=how)
         for c in (int(c) for c in args.gradients.split(",")):
             ev = SampleEvaluator(params, st, "peak_to_peak", chunk_size=c)
+            ev.threads = ev.threads if threads is None else threads
             comp, med = timed(lambda ev=ev: ev.at_errors(flat, beta)[1], repeats=args.repeats)
             rate = args.n / med * 60
             dense.setdefault(c, rate)
-            rows.append(("value + gradient", f"gradient at the roots: {how}, chunk {c}", c, comp,
-                         rate, rate / loop_rate, rate / dense[c]))
+            side = f", {ev.threads} chunks side by side" if ev.threads > 1 else ""
+            rows.append(("value + gradient", f"gradient at the roots: {how}, chunk {c}{side}", c,
+                         comp, rate, rate / loop_rate, rate / dense[c]))
             print(rows[-1], flush=True)
 
 

@@ -213,8 +213,10 @@ def broadcast(x):
 
 def chunk_threads(params, settings, devices=None) -> int:
     """How many chunks run at once, each from its own thread: one a core where the chunk's
-    program calls no LAPACK kernel (the batched quasi-static engine, value only: its solves
-    are written out, ``qs_batched.pivoted_solve``) on one device in one process, else 1.
+    program calls no LAPACK kernel (the batched quasi-static engine: its solves are written
+    out, ``qs_batched.pivoted_solve``, and so are those of the allocation's gradient at its
+    roots, "tangent", which ``allocate.SampleEvaluator`` checks) on one device in one
+    process, else 1.
     jaxlib 0.10.2's batched LAPACK kernels wait on the thread pool they run on, and two at
     once deadlock it (experiments/lapack_deadlock.py); XLA runs one chunk's program on about
     one core, so the second core otherwise idles.  Measured on this 2-core machine, the

@@ -10,11 +10,46 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
 from .kinematics import TWIST, Model
 from .qs_batched import value_and_jacobian
 from .state import STATE_SCALE
+
+
+def pivoted_factor(a):
+    """``qs_batched.pivoted_solve``'s elimination of a (..., n, n) alone, for right-hand sides
+    that come one after another: (the factors, U above the diagonal and the multipliers below
+    it, and each column's row permutation), for ``pivoted_lu_solve``."""
+    n = a.shape[-1]
+    rows = jnp.arange(n)
+    perms = []
+    for j in range(n):
+        p = j + jnp.argmax(jnp.abs(a[..., j:, j]), axis=-1)
+        perm = jnp.where(rows == j, p[..., None], jnp.where(rows == p[..., None], j, rows))
+        a = jnp.take_along_axis(a, perm[..., :, None], axis=-2)
+        f = a[..., j + 1:, j] / a[..., j, j][..., None]
+        a = a.at[..., j + 1:, j + 1:].add(-f[..., :, None] * a[..., j, None, j + 1:])
+        a = a.at[..., j + 1:, j].set(f)
+        perms.append(perm)
+    return a, perms
+
+
+def pivoted_lu_solve(factors, b):
+    """x = a^-1 b (b (..., n)) from ``pivoted_factor(a)``: P a = L U (LAPACK's getrs: every
+    row exchange first, since a later exchange also moved the earlier multipliers), then the
+    two triangular solves."""
+    lu, perms = factors
+    n = lu.shape[-1]
+    for perm in perms:
+        b = jnp.take_along_axis(b, perm, axis=-1)
+    y = [None] * n
+    for i in range(n):
+        y[i] = b[..., i] - sum(lu[..., i, k] * y[k] for k in range(i))
+    b = jnp.stack(y, axis=-1)
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (b[..., i] - sum(lu[..., i, k] * x[k] for k in range(i + 1, n))) / lu[..., i, i]
+    return jnp.stack(x, axis=-1)
 
 
 def rates_at_roots(residual, model: Model, theta, z, jac):
@@ -36,17 +71,16 @@ def rates_at_roots(residual, model: Model, theta, z, jac):
         z0, j0 = jax.lax.stop_gradient((z0, j0))
         gz = j0[:, :-1]
         g = residual(z0, th, model)
-        # G_z factorised once, and each solve's right-hand side from the one before: every
-        # LAPACK call of the program then waits for the one before it.  jaxlib 0.10.2's
+        # the solves by the sweep's written-out elimination, not LAPACK: jaxlib 0.10.2's
         # batched LAPACK kernels wait on the thread pool they run on, and two at the same
-        # time (two independent factorisations of 2,048 lanes) deadlocked it at random here
-        # (0 % CPU, in lapack_dtrsm_ffi's ParallelBatchMap; experiments/lapack_deadlock.py)
-        lu = jsl.lu_factor(gz)
-        x = jsl.lu_solve(lu, jnp.stack([-j0[:, -1], g - jax.lax.stop_gradient(g)], 1))
-        v = jax.lax.stop_gradient(x[:, 0])
-        _, h = jax.jvp(lambda zz, tt: residual(zz, tt, model), (z0 - x[:, 1], th),
+        # time deadlock it (experiments/lapack_deadlock.py), so a program without them can
+        # run two chunks side by side (distributed.chunk_threads)
+        lu = pivoted_factor(gz)  # once: G_z is held
+        v = -pivoted_lu_solve(lu, j0[:, -1])
+        dz = pivoted_lu_solve(lu, g - jax.lax.stop_gradient(g))
+        _, h = jax.jvp(lambda zz, tt: residual(zz, tt, model), (z0 - dz, th),
                        (v, jnp.ones_like(th)))
-        dv = jsl.lu_solve(lu, h - jax.lax.stop_gradient(h))
+        dv = pivoted_lu_solve(lu, h - jax.lax.stop_gradient(h))
         return STATE_SCALE * (v[TWIST] - dv[TWIST])
 
     return jax.vmap(one)(theta, z, jac)

@@ -213,6 +213,34 @@ def test_implicit_gradient_of_other_metrics_matches_finite_differences(qs_evalua
 # slow: ~640 s in the default suite (the reverse-mode and implicit-gradient compiles it needs
 # on one worker) pushed the suite past 20 min; run with -m slow (passed by hand at stop 17,
 # 356 s alone)
+@pytest.mark.xdist_group("allocation")
+@pytest.mark.slow  # stage 2: the allocation's value-and-gradient program (~1.5 min cold)
+def test_the_allocations_chunks_side_by_side_give_the_one_at_a_time_numbers(params):
+    """The allocation's per-sample program (the batched sweep, then the gradient at its roots
+    by the written-out elimination, ``qs_roots.rates_at_roots``: no LAPACK kernel, whose
+    jaxlib 0.10.2 kernels deadlock two at a time) runs its chunks one a core, each from its
+    own thread, and gives exactly the numbers of one chunk at a time (each chunk is the same
+    program on the same inputs); with the "dense" gradient (LAPACK) it runs one at a time."""
+    import os
+
+    from rzeppa_jax import allocate as al
+    from rzeppa_jax import montecarlo as mc
+
+    ev = al.SampleEvaluator(params, rz.QuasiStaticSettings(), "peak_to_peak")
+    assert ev.threads == len(os.sched_getaffinity(0))
+    assert al.SampleEvaluator(params, rz.QuasiStaticSettings(gradient="dense"),
+                              "rms").threads == 1
+    spec = mc.ToleranceSpec.paper()
+    flat = np.stack([np.asarray(errors_to_flat(spec.sample(jax.random.key(4), i)))
+                     for i in range(3 * ev.chunk)])
+    side = ev.at_errors(flat, 15 * rz.DEG)
+    ev.threads = 1
+    alone = ev.at_errors(flat, 15 * rz.DEG)
+    assert side[2].all()
+    for a, b in zip(side, alone):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("case, scale", [("groove_radius", 1.0), ("groove_inclination", 0.1)])
 @pytest.mark.xdist_group("sensitivity")  # shares the one reverse-mode program

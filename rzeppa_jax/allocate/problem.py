@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -219,6 +220,11 @@ class SampleEvaluator:
         self.replicated = NamedSharding(mesh, PartitionSpec())
         self.params, self.settings = jax.device_put(
             jax.tree.map(as_array, (params, settings)), self.replicated)
+        # chunks side by side, one a core, where the program calls no LAPACK kernel (the
+        # batched engine's sweep and the gradient at its roots, "tangent"; the "dense" one
+        # solves by LAPACK, whose jaxlib 0.10.2 kernels deadlock two at a time)
+        tangent = getattr(settings, "gradient", None) == "tangent"
+        self.threads = distributed.chunk_threads(params, settings, devices) if tangent else 1
         self.calls = 0
 
     def __call__(self, t_flat, xi: np.ndarray, beta):
@@ -251,16 +257,20 @@ class SampleEvaluator:
         e_p = np.concatenate([flat_errors, np.repeat(flat_errors[:1], n_pad - n, axis=0)])
         b, w = jax.device_put((jnp.asarray(beta, jnp.float64),
                                jnp.asarray(metric_weights(self.metric))), self.replicated)
-        ys, gs, oks, ms = [], [], [], []
-        for i in range(0, n_pad, chunk):  # the padding (copies of the first) is dropped
+        def run(i):  # the padding (copies of the first) is dropped below
             part = e_p[i:i + chunk]
             # each process builds only its own shard (the same numbers everywhere)
             e = jax.make_array_from_callback(part.shape, self.sharding, lambda s: part[s])
-            y, g, ok, m = _batch_value_and_grad(self.params, b, self.settings, e, w)
-            ys.append(_to_host(y))
-            gs.append(_to_host(g))
-            oks.append(_to_host(ok))
-            ms.append(_to_host(m))
+            return tuple(_to_host(x) for x in _batch_value_and_grad(self.params, b,
+                                                                    self.settings, e, w))
+
+        starts = range(0, n_pad, chunk)
+        if self.threads > 1 and len(starts) > 1:
+            with ThreadPoolExecutor(self.threads) as pool:
+                parts = list(pool.map(run, starts))
+        else:
+            parts = [run(i) for i in starts]
+        ys, gs, oks, ms = zip(*parts)
         out = (np.concatenate(ys)[:n], np.concatenate(gs)[:n],
                np.concatenate(oks)[:n].astype(bool))
         return out + (np.concatenate(ms)[:n],) if with_metrics else out
