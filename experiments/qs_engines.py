@@ -72,7 +72,9 @@ VARIANTS = {
     "batched-dense": {"jacobian": "dense"},
     "per-joint": {"engine": "per-joint"},
     # the default engine with Monte Carlo's extrema looked for between the samples too
-    # (``QuasiStaticSettings.refine``, ``rzeppa_jax.qs_extrema``)
+    # (``QuasiStaticSettings.refine``, ``rzeppa_jax.qs_extrema``): Monte Carlo's evaluator
+    # only (bench_montecarlo.py); here, where the chunk is ``irregularity_batch``, it is the
+    # default engine again, so not run unless asked
     "batched-refined": {"refine": True},
 }
 
@@ -83,7 +85,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--population", type=int, default=0,
                     help="joints per population for the first-pass failure counts (0: skip)")
-    ap.add_argument("--engines", default=",".join(VARIANTS),
+    ap.add_argument("--engines", default=",".join(v for v in VARIANTS if v != "batched-refined"),
                     help="comma-separated, of: " + ", ".join(VARIANTS))
     ap.add_argument("--reference", default="batched-dense",
                     help="the engine the ratios and the agreement are against")
