@@ -211,6 +211,17 @@ def broadcast(x):
     return np.asarray(multihost_utils.broadcast_one_to_all(np.asarray(x)))
 
 
+def side_by_side(fn, items, threads: int) -> list:
+    """[fn(item) for item in items], ``threads`` at a time from a thread pool where more
+    than one (``chunk_threads``), in order."""
+    if threads <= 1 or len(items) <= 1:
+        return [fn(item) for item in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(fn, items))
+
+
 def chunk_threads(params, settings, devices=None) -> int:
     """How many chunks run at once, each from its own thread: one a core where the chunk's
     program calls no LAPACK kernel (the batched quasi-static engine: its solves are written

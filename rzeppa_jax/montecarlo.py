@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -338,12 +337,11 @@ def _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks, chu
     bar = _progress.bar(n_chunks, "  Monte Carlo", "chunk", progress and writer,
                         initial=len(stored), smoothing=0.1)
     threads = chunk_threads(params, settings, devices)
-    pool = ThreadPoolExecutor(threads) if threads > 1 else None
     pending = []  # new chunks (position in parts, path, indices), evaluated `threads` at once
 
     def flush():
         run = lambda p: evaluate(key, p[2])  # noqa: E731
-        outs = list(pool.map(run, pending)) if pool is not None else [run(p) for p in pending]
+        outs = distributed.side_by_side(run, pending, threads)
         # the fallback (the per-joint engine, which calls LAPACK) and the writes one at a time
         for (pos, path, idx), out in zip(pending, outs):
             out["index"] = idx
@@ -371,8 +369,6 @@ def _run_chunks(spec, params, beta, settings, devices, key, chunk, n_chunks, chu
         if len(pending) == threads:
             flush()
     flush()
-    if pool is not None:
-        pool.shutdown()
     bar.close()
     return parts
 

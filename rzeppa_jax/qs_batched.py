@@ -66,8 +66,8 @@ CONTRACTION = 0.1
 # the rest gathered into a batch that small (``_solve_angle``)
 COMPACT = 0.25
 # and the few slowest of those (a ball unloading: Newton converges slowly where a spring's
-# stiffness vanishes, 10-60 passes) in a batch smaller still: a pass over 64 lanes cost 2.5x
-# one over 8 (XLA's per-operation cost dominates such batches)
+# stiffness vanishes, 10-75 passes) in a batch smaller still (measured: 1.35x on the
+# inclination population, 1.05x on the paper's tolerances; docs/performance.md)
 NARROW = 1.0 / 32.0
 
 
@@ -266,9 +266,12 @@ def _compacted(settings, models, theta, data, state, sizes, plain, max_steps, rt
     shape = state.z.shape[:2]
     size = shape[0] * shape[1]
     flat = lambda x: x.reshape((size,) + x.shape[2:])  # noqa: E731
-    joint = jnp.arange(size) // shape[1]
-    lanes = (flat(theta), jax.tree.map(lambda x: x[joint], models), jax.tree.map(flat, data))
-    evaluate = jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, 0, 0))
+    # each lane's joint index, its model gathered for the lanes a round picks only
+    lanes = (flat(theta), jnp.arange(size) // shape[1], jax.tree.map(flat, data))
+    per_lane = jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, 0, 0))
+
+    def evaluate(zt, th, joint, d):
+        return per_lane(zt, th, jax.tree.map(lambda x: x[joint], models), d)
     st_f, passes = _rounds(evaluate, lanes, jax.tree.map(flat, state), sizes, plain,
                            max_steps, rtol, atol)
     return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), st_f), passes
@@ -360,11 +363,11 @@ def sweep(models: Model, settings, atol, roots: bool = False, path: bool = False
     ``QuasiStaticSettings``, whose functions give each pass its G and G_z; ``atol`` Newton's
     tolerance with the contact model's floor, ``quasistatic._newton_atol``): returns the
     irregularity (joints, n), whether every angle of each joint converged (joints,) and the
-    Newton passes at each step of the chains (``Passes``: the whole batch's, the compacted
-    batch's, and each lane's own); with ``roots``, also the roots z (joints, n, 15) and
+    Newton passes at each step of the chains (``Passes``: the whole batch's, the two compacted
+    batches', and each lane's own); with ``roots``, also the roots z (joints, n, 15) and
     [G_z | G_theta] there (joints, n, 15, 16), in angle order, for ``rates_at_roots``; with
     ``path`` (and not ``roots``), the roots z and the path rates z' (joints, n, 15) each, in
-    angle order, for ``refine_extrema``."""
+    angle order (``qs_extrema``)."""
     theta = angles(settings)
     start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
         models, theta[:, 0])
@@ -420,8 +423,7 @@ def _continue(models: Model, settings, atol, theta, dtheta, z, v, start=True,
             # iterations at a third of the steps, against 7)
             guess = z + v * ((target - pos) * span)[..., None]
             # the grid angle itself at the end of the interval (not theta0 + span: round-off)
-            at = jnp.broadcast_to(jnp.where(target == 1.0, theta[..., j], theta0 + target * span),
-                                  lanes)
+            at = jnp.where(target == 1.0, theta[..., j], theta0 + target * span)
             # a retry's budget is a quarter of the step's: it starts from a root, half as far;
             # a lane that cannot converge holds the compacted batch meanwhile
             fresh = jnp.any(active & (level == 0))

@@ -62,21 +62,21 @@ def _regions(r, z, v, chains: int, steps: int, margin):
             jnp.concatenate([on_hi, on_lo], axis=1))
 
 
-def sweep_extrema(models: Model, settings, atol, margin):
+def sweep_extrema(models: Model, settings, atol):
     """``qs_batched.sweep`` and the extrema between its angles: (r (joints, n), ok, hi, lo,
     refined ok (joints,), the two phases' ``Passes``).
 
-    Phase 0 is the sweep (each chain continued one angle further, to the next chain's first,
-    so that both phases have one shape; r and ok are those of the sweep's own angles, as
-    ``sweep``'s).  Phase 1 sweeps one sample interval beside each of the largest local maxima
-    and smallest local minima of each joint's r (``_regions``; one lane per chain), those
-    within ``margin`` of the sampled peak-to-peak of the sampled extreme, in as many steps as
-    a chain has angles, continued from the sweep's root at the interval's first angle by the
-    sweep's own Newton passes.  Where the coarse step and the fine ones follow the same
+    Phase 0 is the sweep (each chain continued one angle further, to the next chain's first, so
+    that both phases have one shape; r and ok are those of the sweep's own angles, as
+    ``sweep``'s). Phase 1 sweeps one sample interval beside each of the largest local maxima and
+    smallest local minima of each joint's r (``_regions``; one lane per chain), those within
+    ``settings.refine_margin`` of the sampled peak-to-peak of the sampled extreme, in as many
+    steps as a chain has angles, continued from the sweep's root at the interval's first angle
+    by the sweep's own Newton passes. Where the coarse step and the fine ones follow the same
     branch, the refined values at the interval's ends are the sweep's own, and between them
-    those of a sweep at n / chains times as many angles.  A refined step that did not
-    converge, and the rest of its interval, are left out: hi and lo are then still at least
-    the samples' extrema, and the joint is flagged in the refined ok only."""
+    those of a sweep at n / chains times as many angles. A refined step that did not converge,
+    and the rest of its interval, are left out: hi and lo are then still at least the samples'
+    extrema, and the joint is flagged in the refined ok only."""
     n, c = settings.samples_per_revolution, settings.chains
     steps = n // c
     dtheta = 2.0 * math.pi / n
@@ -90,7 +90,8 @@ def sweep_extrema(models: Model, settings, atol, margin):
     pick = lambda p, a, b: jax.tree.map(lambda x, y: jnp.where(p == 0, x, y), a, b)  # noqa: E731
 
     def phase(carry, p):
-        theta, z0, v0, active = pick(p, sweep_in, _regions(*carry, c, steps, margin))
+        theta, z0, v0, active = pick(p, sweep_in,
+                                     _regions(*carry, c, steps, settings.refine_margin))
         _, (rr, passes, zz, vv, ok) = _continue(
             models, settings, atol, theta, jnp.where(p == 0, dtheta, dtheta / steps), z0, v0,
             start=p == 0, path=True, active=active)

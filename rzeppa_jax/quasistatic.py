@@ -173,12 +173,11 @@ class QuasiStaticSettings(AbstractSolutionPath):
 
     def extremes_batch(self, models: Model):
         """``irregularity_batch`` and each joint's largest and smallest r, the extrema between
-        the samples refined (``refine``, ``qs_extrema.refine_extrema``); a refined step that
+        the samples refined (``refine``, ``qs_extrema.sweep_extrema``); a refined step that
         did not converge is left out, and the joint is not flagged for it."""
         if not (self.refine and self.batched_engine(models)):
             return super().extremes_batch(models)
-        r, ok, hi, lo, _, _ = qs_extrema.sweep_extrema(models, self, _newton_atol(self, models),
-                                                       self.refine_margin)
+        r, ok, hi, lo, _, _ = qs_extrema.sweep_extrema(models, self, _newton_atol(self, models))
         return jnp.concatenate([r, r[:, :1]], axis=1), ok, hi, lo
 
     def _residual(self, z, theta, model: Model, kin=None):

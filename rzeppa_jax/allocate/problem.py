@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -264,13 +263,8 @@ class SampleEvaluator:
             return tuple(_to_host(x) for x in _batch_value_and_grad(self.params, b,
                                                                     self.settings, e, w))
 
-        starts = range(0, n_pad, chunk)
-        if self.threads > 1 and len(starts) > 1:
-            with ThreadPoolExecutor(self.threads) as pool:
-                parts = list(pool.map(run, starts))
-        else:
-            parts = [run(i) for i in starts]
-        ys, gs, oks, ms = zip(*parts)
+        ys, gs, oks, ms = zip(*distributed.side_by_side(run, range(0, n_pad, chunk),
+                                                        self.threads))
         out = (np.concatenate(ys)[:n], np.concatenate(gs)[:n],
                np.concatenate(oks)[:n].astype(bool))
         return out + (np.concatenate(ms)[:n],) if with_metrics else out
