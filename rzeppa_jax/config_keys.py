@@ -140,7 +140,10 @@ ALLOCATION_KEYS = {
     "samples": (int, 64, "Monte Carlo samples per angle in the optimisation (common numbers)"),
     "seed": (int, 0, "PRNG seed of the optimisation samples"),
     "confidence": (float, None, "bound the percentile from above with this confidence (0, 1)"),
-    "verify_samples": (int, 512, "fresh samples per angle for the verification"),
+    "verify_samples": (int, 10_000, "fresh joints per angle in each round of the check"),
+    "max_corrections": (int, 3, "rounds of the correction loop after the first check"),
+    "slack": (float, 0.05, "loosen a check that holds with the percentile under 1 - slack of "
+              "the target"),
     "optimiser": (str, "adam", "the optax optimiser"),
     "max_iter": (int, 60, "iteration limit"),
 }

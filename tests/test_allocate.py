@@ -133,6 +133,94 @@ def test_upper_confidence_rank_covers():
         al.quantile_weights(100, 99.0, 0.95)
 
 
+def test_percentile_interval_covers():
+    """The fresh check's distribution-free 95 % interval [X_(l), X_(u)] of a percentile covers
+    the true one with probability >= 0.95, and each end misses by at most 2.5 %: checked by
+    simulation (uniform samples, true P90 = 0.9, n = 2,000 as in the real test below; 4,000
+    draws give a binomial standard error of 0.0034 on the coverage and 0.0025 on each tail,
+    so the bounds 0.95 - 0.01 and 0.025 + 0.0075 are three standard errors).  The ranks
+    are those of the normal approximation n p +- 1.96 sqrt(n p (1 - p)) (+1 for the upper,
+    a 1-based rank past the count) to within one rank (the binomial's skew at n p (1 - p) =
+    99 moves its 2.5 % points by less than one)."""
+    from rzeppa_jax.allocate.percentiles import interval_ranks, percentile_interval
+
+    n, p = 2000, 90.0
+    lo, hi = interval_ranks(n, p)
+    half = 1.96 * math.sqrt(n * 0.9 * 0.1)
+    assert abs(lo - (n * 0.9 - half)) <= 1 and abs(hi - (n * 0.9 + half + 1)) <= 1
+    lo4, hi4 = interval_ranks(10_000, 99.0)  # the default check of a P99
+    half = 1.96 * math.sqrt(10_000 * 0.99 * 0.01)
+    assert abs(lo4 - (9900 - half)) <= 1 and abs(hi4 - (9900 + half + 1)) <= 1
+    x = np.sort(np.random.default_rng(1).uniform(size=(4000, n)), axis=1)
+    below, above = x[:, hi - 1] < 0.9, x[:, lo - 1] > 0.9
+    assert np.mean(~below & ~above) >= 0.95 - 0.01
+    assert np.mean(below) <= 0.025 + 0.0075 and np.mean(above) <= 0.025 + 0.0075
+    # a failed joint (+inf) ranks above every value: the upper end can only rise with it,
+    # and it is +inf once the failures reach rank u (never optimistic)
+    y = np.random.default_rng(2).uniform(size=n)
+    base = percentile_interval(y, p)
+    assert base["ranks"] == [lo, hi] and base["ci"][0] <= base["value"] <= base["ci"][1]
+    y_failed = np.where(y > 0.95, np.inf, y)  # ~5 % failed: into the P90's upper end
+    worse = percentile_interval(y_failed, p)
+    assert worse["ci"][1] >= base["ci"][1]
+    assert percentile_interval(np.where(y > 0.85, np.inf, y), p)["ci"][1] == np.inf
+    # too few joints for an upper end at all: it is +inf, not the largest sample
+    assert percentile_interval(np.arange(20.0), 99.0)["ci"][1] == np.inf
+
+
+def _round(p, upper):
+    return [{"beta_deg": 15.0, "percentile_pct": p, "ci95_pct": [0.9 * p, upper]}]
+
+
+def test_correction_factor_tightens_loosens_and_stops():
+    """The correction loop's rule (verify module docstring), on records with a target of
+    0.1 %, slack 0.05: each factor is the one that brings the governing upper end to aim x
+    the target, aim halfway between 1 and (1 - slack) x (upper / estimate), capped so that
+    the aim stays under the target by half the interval's upper half-width."""
+    from rzeppa_jax.allocate.verify import correction_factor
+
+    T = 1e-3
+    f, why = correction_factor(_round(0.1, 0.102), T, 0.05)  # misses
+    aim = 0.5 * (1 + 0.95 * 1.02)
+    assert why == "the upper end is above the target" and abs(f - aim / 1.02) < 1e-12
+    f, why = correction_factor(_round(0.08, 0.0816), T, 0.05)  # holds, needlessly tight
+    assert "needlessly tight" in why and abs(f - aim / 0.816) < 1e-12 and f > 1
+    f, why = correction_factor(_round(0.097, 0.0989), T, 0.05)  # holds, in the window
+    assert (f, why) == (1.0, None)
+    # an interval wider than the slack: a round that holds is kept as it is, and a miss
+    # aims under the target by half the upper half-width (here 3 %)
+    assert correction_factor(_round(0.09, 0.0963), T, 0.05) == (1.0, None)
+    f, _ = correction_factor(_round(0.1, 0.106), T, 0.05)
+    assert abs(f * 0.106 / 0.1 - 0.97) < 1e-12
+    # the governing angle is the one with the highest upper end, not the highest estimate
+    recs = _round(0.097, 0.0985) + [{"beta_deg": 5.0, "percentile_pct": 0.096,
+                                     "ci95_pct": [0.09, 0.1005]}]
+    assert correction_factor(recs, T, 0.05)[1] == "the upper end is above the target"
+    f, why = correction_factor(_round(0.09, np.inf), T, 0.05)
+    assert f == 0.8 and "infinite" in why
+    # pooled: the aim comes from the estimate of every round's joints scaled to the current
+    # tolerances, with the round's own width (upper / estimate = 1.02 here)
+    f, _ = correction_factor(_round(0.1, 0.102), T, 0.05, pooled={15.0: 0.00098})
+    assert abs(f - aim * T / (0.00098 * 1.02)) < 1e-12
+
+
+def test_pooled_percentile_scales_each_round_to_the_current_tolerances():
+    """Joints of a degree-1 homogeneous irregularity: round j's values at scale s_j are
+    s_j y_j, so scaled to the current s they are s y_j, and the pooled percentile is that of
+    all the s y_j together (exact to round-off); a failed joint stays above every value."""
+    from rzeppa_jax.allocate.verify import pooled_percentile
+
+    rng = np.random.default_rng(3)
+    y0, y1 = rng.uniform(size=500), rng.uniform(size=700)
+    logs = [0.0, math.log(0.9), math.log(0.9 * 1.05)]
+    s = math.exp(logs[-1])
+    rounds = [y0 * 1.0, y1 * 0.9, y0[:300] * s]
+    want = np.percentile(np.concatenate([y0, y1, y0[:300]]) * s, 90.0)
+    assert abs(pooled_percentile(rounds, logs, 90.0) / want - 1) < 1e-14
+    with_failed = [np.where(y0 > 0.5, np.inf, y0)]  # half failed: P90 among the failures
+    assert pooled_percentile(with_failed, [0.0], 90.0) == math.inf
+
+
 def test_iso_classes_and_costs():
     assert al.iso_class("inner_groove_radius", 0.3) == "m"
     assert al.iso_class("inner_groove_radius", 0.25) == "f"
@@ -160,6 +248,11 @@ def test_iso_classes_and_costs():
     ({"n_samples": 16, "percentile": 99.0, "confidence": 0.9},
      "n_samples = 16; allowed: an integer >= 230"),
     ({"seed": 3, "verify_seed": 3}, "independent"),
+    ({"seed": 5, "verify_seed": 3}, "independent"),  # round 2 of the check would use seed 5
+    ({"max_corrections": -1}, "max_corrections = -1; allowed: an integer >= 0"),
+    ({"slack": 1.0}, "slack = 1.0; allowed: a number in \\(0, 1\\)"),
+    # 1 - 0.99^n >= 0.975 needs n >= 368 for the fresh P99's interval to have an upper end
+    ({"verify_samples": 300}, "verify_samples = 300; allowed: an integer >= 368"),
 ])
 def test_problem_rejects_bad_input(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -223,6 +316,90 @@ def test_infeasible_target_says_tightest_achievable():
     with pytest.raises(al.InfeasibleTarget, match="tightest achievable P80 is") as e:
         al.allocate(al.AllocationProblem(target_pct=1e-3, **REAL), optimiser=REAL_OPT)
     assert 1e-3 < e.value.tightest < 1e-2
+
+
+# Issue 24, must-show 2 (default suite): a P90 allocation checked on 2,000 fresh joints, and
+# the correction loop from a start that misses.  64 angles a revolution (the refined check
+# looks between them): half the 128's time for the same claims; 32 optimisation samples and 4
+# iterations: the loop under test corrects whatever the optimiser leaves.
+P90 = dict(percentile=90.0, betas_deg=(15.0,), n_samples=32, verify_samples=2000)
+P90_SETTINGS = dict(samples_per_revolution=64)
+
+
+@pytest.fixture(scope="module")
+def p90_allocation():
+    from rzeppa_jax.quasistatic import QuasiStaticSettings
+
+    return al.allocate(al.AllocationProblem(target_pct=0.1, **P90),
+                       settings=QuasiStaticSettings(**P90_SETTINGS),
+                       optimiser=al.OptimiserSettings(max_iter=4))
+
+
+@pytest.mark.xdist_group("allocation-p90")
+def test_p90_allocation_holds_by_the_upper_bound_on_fresh_joints(p90_allocation):
+    """The report says "holds" only where the distribution-free 95 % interval's upper end of
+    the fresh P90 (2,000 joints, ranks 1,773 .. 1,827) is under the target; every round is on
+    joints of its own seed (none the optimisation's), and the answer is the optimiser's
+    tolerances scaled by the recorded corrections (exactly: the free ones, in log space)."""
+    from rzeppa_jax.allocate.percentiles import interval_ranks, percentile_interval
+    from rzeppa_jax.allocate.verify import correction_factor
+
+    res, rep = p90_allocation, p90_allocation.report
+    T = 0.1
+    assert rep["target_holds_on_fresh_sample"] is True
+    rounds = rep["verification_rounds"]
+    seeds = [r["seed"] for r in rounds]
+    assert len(set(seeds)) == len(seeds) and rep["problem"]["seed"] not in seeds
+    last = rounds[-1]["verification"][0]
+    assert last["n"] == 2000 and last["ci95_ranks"] == list(interval_ranks(2000, 90.0))
+    assert last["ci95_pct"][1] <= T and last["holds"]
+    # the record is the interval of the fresh values themselves (failures at +inf)
+    y = np.concatenate([res.verification[15.0] / 100, np.full(last["n_failed"], np.inf)])
+    est = percentile_interval(y, 90.0)
+    assert abs(100 * est["ci"][1] - last["ci95_pct"][1]) <= 1e-12 * T
+    # the loop stopped by its rule, not by running out of rounds: the last round holds and
+    # is not needlessly tight (P90 >= 0.95 x the target), or its interval is too wide to be
+    f, why = correction_factor(rounds[-1]["verification"], T / 100, rep["problem"]["slack"])
+    assert why is None and f == 1.0
+    w = last["ci95_pct"][1] / last["percentile_pct"]
+    assert last["percentile_pct"] >= 0.95 * T or 0.95 * w >= 1.0
+    assert rep["margin"]["upper_over_target"] <= 1.0
+    # tolerances: the optimiser's, times the product of the scales (all five are free here)
+    t_opt = np.asarray(rep["optimised_tolerances"])
+    t = np.array([r["tolerance"] for r in rep["tolerances"]])
+    scale = math.prod(r["scale"] for r in rounds)
+    free = np.array([r["at_bound"] is None for r in rep["tolerances"]])
+    assert np.allclose(t[free], t_opt[free] * scale, rtol=1e-12)
+
+
+@pytest.mark.xdist_group("allocation-p90")
+def test_correction_loop_brings_a_missing_start_under_the_target(p90_allocation):
+    """Forced to miss: the allocated tolerances loosened by 10 % (a P90 close to homogeneous of
+    degree 1 in them then sits ~10 % over the target, far past the interval's ~3 % on 1,000
+    joints).  The first round must miss, the loop tighten by what that round measured, and
+    a later round, on joints of its own seed, hold by the upper end."""
+    from rzeppa_jax.allocate.driver import _Posed, _verify_and_correct
+    from rzeppa_jax.allocate.problem import EvaluationStore
+    from rzeppa_jax.allocate.verify import correction_factor
+    from rzeppa_jax.params import JointParams
+    from rzeppa_jax.progress import Log
+    from rzeppa_jax.quasistatic import QuasiStaticSettings
+
+    problem = al.AllocationProblem(target_pct=0.1, **{**P90, "verify_samples": 1000})
+    posed = _Posed.of(problem)
+    t = np.array([r["tolerance"] for r in p90_allocation.report["tolerances"]])
+    u0 = np.log(t * 1.1 * posed.fac)
+    u, rounds, values, _ = _verify_and_correct(
+        posed, JointParams(), QuasiStaticSettings(**P90_SETTINGS), u0, EvaluationStore(),
+        False, Log(False))
+    first, last = rounds[0]["verification"][0], rounds[-1]["verification"][0]
+    assert not first["holds"] and first["ci95_pct"][1] > 0.1
+    assert len(rounds) >= 2 and last["holds"] and last["ci95_pct"][1] <= 0.1
+    # the first correction is the factor the first round's numbers give, and it tightens
+    f, why = correction_factor(rounds[0]["verification"], 1e-3, problem.slack)
+    # (after one round the pooled estimate is that round's own: equal to round-off)
+    assert abs(rounds[1]["scale"] / f - 1) < 1e-12 and f < 1 and rounds[1]["reason"] == why
+    assert np.all(u <= u0 + 1e-12)
 
 
 class _Terminal(io.StringIO):
@@ -302,13 +479,14 @@ def test_two_processes_allocate_what_one_process_allocates(tmp_path):
     import socket
     import subprocess
 
-    # three Adam steps, 12 samples and 12 fresh joints: the claim is that the two runs agree
+    # three Adam steps, 12 samples and 20 fresh joints (17 are the fewest whose P80 interval
+    # has an upper end): the claim is that the two runs agree
     # step for step, which three steps test as six did, at half the model evaluations of the
     # three runs; 12 samples (3 chunks of 4, each split over the two processes) are the
     # fewest above the 11 that bound P80 with 90 % confidence (samples_needed), where 16
     # cost a chunk more per evaluation (CI's time)
     args = ["allocate", "--target", "0.1", "--percentile", "80", "--beta", "15", "--samples",
-            "12", "--confidence", "0.9", "--verify-samples", "12", "--max-iter", "3",
+            "12", "--confidence", "0.9", "--verify-samples", "20", "--max-iter", "3",
             "--quiet", "--no-report"]
     assert main(args + ["--out", str(tmp_path / "one")]) == 0  # one process, in-process
     with socket.socket() as s:

@@ -136,7 +136,7 @@ def test_example_allocation_runs(tmp_path, open_report):
     out = tmp_path / "al"
     args = ["allocate", "--config", str(EXAMPLES / "allocation.toml"), "--beta", "15",
             "--percentile", "80", "--samples", "16", "--confidence", "0.9",
-            "--verify-samples", "16", "--max-iter", "3", "--out", str(out), "--quiet"]
+            "--verify-samples", "20", "--max-iter", "3", "--out", str(out), "--quiet"]
     assert cli.main(args) == 0
     rep = json.loads((out / "allocation.json").read_text())
     # the file's bounds and cost coefficients reached the problem
@@ -145,7 +145,7 @@ def test_example_allocation_runs(tmp_path, open_report):
     assert rows["cage_flatness_mm"]["cost_model"]["b"] == 0.1
     assert rep["problem"]["percentile"] == 80.0
     md = (out / "allocation.md").read_text()
-    assert "ISO 2768-1 class" in md and "fresh samples" in md
+    assert "ISO 2768-1 class" in md and "fresh joints" in md
     for name in ("convergence.png", "histogram.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert (out / name).stat().st_size > 10_000

@@ -57,6 +57,7 @@ def from_config(conf: dict, distribution: str):
             upper={SPEC_KEYS[k][0]: v for k, v in conf["upper"].items()},
             n_samples=conf["samples"], seed=conf["seed"], confidence=conf["confidence"],
             verify_samples=conf["verify_samples"],
+            max_corrections=conf["max_corrections"], slack=conf["slack"],
         )
     except InvalidAllocation as e:
         value = list(e.value) if isinstance(e.value, tuple) else e.value  # as the file has it

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import N_BALLS
-from ..montecarlo import FIELD_KEY, SPEC_KEYS, bootstrap_percentiles, model_hash, wilson_interval
+from ..montecarlo import FIELD_KEY, SPEC_KEYS, model_hash
 from ..params import JointParams
 from ..progress import Log, bar_line
 from ..progress import bar as progress_bar
@@ -21,6 +21,15 @@ from ..quasistatic import QuasiStaticSettings
 from ..units import DEG
 from .costs import ISO_2768, baseline_tolerances, iso_class
 from .optimiser import OptimiserSettings, minimise
+from .verify import (
+    BASELINE_SAMPLES,
+    LEVEL,
+    correction_factor,
+    fresh_check,
+    pooled_percentile,
+    scaled,
+    verification_settings,
+)
 from .problem import (
     AllocationError,
     AllocationProblem,
@@ -30,7 +39,6 @@ from .problem import (
     PercentileConstraint,
     SampleEvaluator,
     Variables,
-    _check_ok,
     _format_t,
     _standard_samples,
 )
@@ -156,37 +164,39 @@ def _optimise(posed: _Posed, con: PercentileConstraint, optimiser, log):
     return res.u, res.reason, res.converged, res.multipliers, res.iteration, res.history
 
 
-def _verify(posed: _Posed, evaluator, t_si, q_best, baseline_histogram, log):
-    """The percentile on a fresh, independent sample at every angle, with its bootstrap
-    interval (and the baseline's samples at the governing angle, if asked)."""
-    problem, E, target = posed.problem, posed.E, posed.problem.target
-    log(f"  verifying on {problem.verify_samples} fresh samples (seed "
-        f"{problem.verify_seed}) ...")
-    xi_v = _standard_samples(problem.verify_samples, problem.verify_seed, problem.distribution)
-    verification, samples, base_samples = [], {}, {}
-    for b_deg in problem.betas_deg:
-        y, _, ok = evaluator(E @ t_si, xi_v, b_deg * DEG)
-        _check_ok(ok, b_deg, E @ t_si, PercentileConstraint.max_failed_fraction)
-        y = y[ok]  # failed samples: counted, left out (as in Monte Carlo)
-        samples[b_deg] = 100 * y
-        p = bootstrap_percentiles(y, (problem.percentile,), seed=problem.verify_seed)[
-            f"P{problem.percentile:g}"]
-        k = int(np.sum(y > target))
-        verification.append({
-            "beta_deg": b_deg, "n": int(y.size), "n_failed": int(np.sum(~ok)),
-            "percentile_pct": 100 * p["value"],
-            "ci95_pct": [100 * p["ci"][0], 100 * p["ci"][1]],
-            "holds": bool(p["value"] <= target),
-            "holds_at_upper_ci": bool(p["ci"][1] <= target),
-            "fraction_above_target": k / y.size,
-            "fraction_above_target_ci95": wilson_interval(k, y.size),
-            "allowed_fraction_above": 1 - problem.percentile / 100,
-        })
-    if baseline_histogram:
-        b_deg = problem.betas_deg[int(np.argmax(q_best))]
-        y, _, ok = evaluator(E @ (posed.base_eng * posed.fac), xi_v, b_deg * DEG)
-        base_samples[b_deg] = 100 * y[ok]
-    return verification, samples, base_samples
+def _verify_and_correct(posed: _Posed, params, settings, u, store, resume, log):
+    """(log t, rounds, fresh values of the last round per angle, its seed): the fresh check
+    and the correction loop (``verify`` module docstring)."""
+    problem = posed.problem
+    vset = verification_settings(settings, problem.metric)
+    fresh_dir = None if store.dir is None else store.dir / "fresh"
+    u_lo, u_hi = posed.u_bounds
+    rounds, seen, logs, factor, why = [], [], [0.0], 1.0, None
+    for k in range(problem.max_corrections + 1):
+        seed = problem.verify_seed + k
+        t_si = np.exp(u)
+        log(f"  verifying on {problem.verify_samples} fresh joints per angle (seed {seed}"
+            + (f", tolerances x {factor:.4f}: {why}" if k else "") + ") ...")
+        records, values = fresh_check(problem, params, vset, posed.var.spec(
+            t_si, problem.distribution), seed, log, fresh_dir, resume)
+        seen.append(values)
+        rounds.append({"round": k, "seed": seed, "scale": factor, "reason": why,
+                       "tolerances": (t_si / posed.fac).tolist(),
+                       "cost": posed.cost(u)[0], "verification": records})
+        pooled = {b: pooled_percentile([v[b] for v in seen], logs, problem.percentile)
+                  for b in problem.betas_deg}
+        factor, why = correction_factor(records, problem.target, problem.slack, pooled)
+        if why is None or k == problem.max_corrections:
+            break
+        u_new, moved = scaled(u, u_lo, u_hi, factor)
+        if not moved:  # every tolerance at the bound the correction would move past
+            rounds[-1]["stopped"] = (f"{why}, and every tolerance is at its "
+                                     f"{'lower' if factor < 1 else 'upper'} bound")
+            break
+        u = u_new
+        logs.append(logs[-1] + math.log(factor))
+    values = {b: 100 * v[np.isfinite(v)] for b, v in seen[-1].items()}  # [%], for the figure
+    return u, rounds, values, rounds[-1]["seed"]
 
 
 def _tolerance_rows(posed: _Posed, t_eng) -> list[dict]:
@@ -216,7 +226,8 @@ def _problem_record(problem: AllocationProblem) -> dict:
         "distribution": problem.distribution, "cost_kind": problem.cost_kind,
         "n_samples": problem.n_samples, "seed": problem.seed,
         "confidence": problem.confidence, "verify_samples": problem.verify_samples,
-        "verify_seed": problem.verify_seed,
+        "verify_seed": problem.verify_seed, "max_corrections": problem.max_corrections,
+        "slack": problem.slack,
     }
 
 
@@ -248,27 +259,56 @@ def allocate(problem: AllocationProblem, params: JointParams | None = None, sett
         f"{problem.metric} <= {problem.target_pct:g} % at beta = "
         f"{', '.join(f'{b:g}' for b in problem.betas_deg)} deg, {problem.n_samples} samples "
         "(the first evaluation compiles, ~2-4 min) ...")
-    u_best, reason, converged, lam, it, history = _optimise(posed, con, optimiser, log)
-    t_eng = np.exp(u_best) / posed.fac  # engineering units
-    t_si = t_eng * posed.fac
-    q_best, _ = con(posed.E @ t_si)
+    u_opt, reason, converged, lam, it, history = _optimise(posed, con, optimiser, log)
+    t_opt = np.exp(u_opt)
+    q_best, _ = con(posed.E @ t_opt)
+    t_opt_s = time.perf_counter() - t_start
+    u_best, rounds, samples, base_samples = u_opt, [], {}, {}
+    if verify:
+        u_best, rounds, samples, seed = _verify_and_correct(posed, params, settings, u_opt,
+                                                            store, resume, log)
+    if verify and baseline_histogram:  # the baseline's joints at the governing angle
+        gov = max(rounds[-1]["verification"], key=lambda r: r["ci95_pct"][1])["beta_deg"]
+        n = min(BASELINE_SAMPLES, problem.verify_samples)
+        log(f"  the baseline (ISO m) on {n} of those joints at beta = {gov:g} deg ...")
+        _, base = fresh_check(dataclasses.replace(problem, betas_deg=(gov,)), params,
+                              verification_settings(settings, problem.metric),
+                              posed.var.spec(posed.base_eng * posed.fac, problem.distribution),
+                              seed, Log(False), None, False, n)
+        base_samples = {b: 100 * v[np.isfinite(v)] for b, v in base.items()}
+    report = _report(posed, optimiser, u_opt, u_best, q_best, lam, converged, reason, it,
+                     history, con, store, rounds)
+    report["optimisation_time_s"] = t_opt_s
+    report["wall_time_s"] = time.perf_counter() - t_start
+    spec = posed.var.spec(np.exp(u_best), problem.distribution)
+    base_spec = posed.var.spec(posed.base_eng * posed.fac, problem.distribution)
+    return AllocationResult(report, spec, base_spec, history, samples, base_samples or None)
+
+
+def _report(posed, optimiser, u_opt, u_best, q_best, lam, converged, reason, it, history,
+            con, store, rounds) -> dict:
+    """allocation.json's record (less the wall times)."""
+    problem = posed.problem
     c_best = posed.cost(u_best)[0]
     c_base = posed.cost(np.log(posed.base_eng * posed.fac))[0]
-    verification, samples, base_samples = (
-        _verify(posed, evaluator, t_si, q_best, baseline_histogram, log) if verify
-        else ([], {}, {}))
     g_best = q_best / problem.target - 1
-    report = {
+    last = rounds[-1]["verification"] if rounds else []
+    gov = max(last, key=lambda r: r["ci95_pct"][1]) if last else None
+    return {
         "problem": _problem_record(problem),
-        "tolerances": _tolerance_rows(posed, t_eng),
+        "tolerances": _tolerance_rows(posed, np.exp(u_best) / posed.fac),
         "cost": c_best,
         "baseline_cost": c_base,
         "cost_ratio_to_baseline": c_best / c_base,
+        "optimised_tolerances": (np.exp(u_opt) / posed.fac).tolist(),
+        "optimised_cost": posed.cost(u_opt)[0],
+        # on the optimisation's own samples, at the optimiser's answer (before corrections)
         "constraint_pct": {f"{b:g}": float(100 * q) for b, q in zip(problem.betas_deg, q_best)},
         "active_constraints_beta_deg": [
             b for b, g, l_ in zip(problem.betas_deg, g_best, np.atleast_1d(lam))
             if g > -5 * optimiser.feasibility_tol or l_ > 0],
-        "governing_beta_deg": problem.betas_deg[int(np.argmax(q_best))],
+        "governing_beta_deg": (gov["beta_deg"] if gov else
+                               problem.betas_deg[int(np.argmax(q_best))]),
         "multipliers": np.atleast_1d(lam).tolist(),
         "converged": converged,
         "stopping": reason,
@@ -278,11 +318,15 @@ def allocate(problem: AllocationProblem, params: JointParams | None = None, sett
         "evaluations_from_checkpoint": store.hits_stored,
         "evaluations_repeated": store.hits - store.hits_stored,
         "failed_sample_evaluations": con.failed,
-        "verification": verification,
-        "target_holds_on_fresh_sample": all(v["holds"] for v in verification)
-        if verify else None,
-        "wall_time_s": time.perf_counter() - t_start,
+        "verification": last,
+        "verification_rounds": rounds,
+        "corrections": max(len(rounds) - 1, 0),
+        "confidence_level": LEVEL,
+        # how far under the target the answer sits: its percentile and the interval's upper
+        # end over the target, at the governing angle (the upper end is what must be <= 1)
+        "margin": ({"beta_deg": gov["beta_deg"],
+                    "percentile_over_target": gov["percentile_pct"] / problem.target_pct,
+                    "upper_over_target": gov["ci95_pct"][1] / problem.target_pct}
+                   if gov else None),
+        "target_holds_on_fresh_sample": all(v["holds"] for v in last) if rounds else None,
     }
-    spec = posed.var.spec(t_si, problem.distribution)
-    base_spec = posed.var.spec(posed.base_eng * posed.fac, problem.distribution)
-    return AllocationResult(report, spec, base_spec, history, samples, base_samples or None)

@@ -1,4 +1,5 @@
-"""Percentile estimates as weighted order statistics, with a one-sided confidence bound."""
+"""Percentile estimates as weighted order statistics, with a one-sided confidence bound, and
+the distribution-free confidence interval of a percentile from a fresh sample."""
 
 from __future__ import annotations
 
@@ -62,3 +63,55 @@ def samples_needed(percentile: float, confidence: float | None) -> int:
         return 2
     return max(2, math.ceil(math.log(1.0 - confidence) / math.log(percentile / 100.0)))
 
+
+
+def binom_cdf(k: int, n: int, p: float) -> float:
+    """P(X <= k), X ~ Binomial(n, p), as the regularised incomplete beta I_{1-p}(n - k, k + 1)
+    (one evaluation at any n, where ``_binom_cdf`` sums k + 1 terms)."""
+    if k < 0:
+        return 0.0
+    if k >= n:
+        return 1.0
+    return _betainc(n - k, k + 1, 1.0 - p)
+
+
+def _binom_ppf(q: float, n: int, p: float) -> int:
+    """The smallest k in 0..n with P(Binomial(n, p) <= k) >= q (bisection on the CDF)."""
+    lo, hi = -1, n  # cdf(lo) < q <= cdf(hi) = 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if binom_cdf(mid, n, p) >= q:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def interval_ranks(n: int, percentile: float, level: float = 0.95) -> tuple[int, int]:
+    """1-based ranks (l, u) of the distribution-free confidence interval [X_(l), X_(u)] of the
+    ``percentile`` from n independent samples of a continuous distribution: the number of
+    samples below the true percentile xi_p is Binomial(n, p), so P(X_(l) > xi_p) =
+    P(B <= l - 1) and P(X_(u) < xi_p) = P(B >= u); l and u are chosen so that each is at most
+    (1 - level) / 2 (Conover, *Practical Nonparametric Statistics*, 3rd ed., sec. 3.2; the
+    coverage is then >= level, exact up to the binomial's discreteness).  u = n + 1 means the
+    sample is too small for an upper end (it is +inf); l = 0, for a lower end (-inf)."""
+    p, a = percentile / 100.0, (1.0 - level) / 2.0
+    lower = _binom_ppf(a, n, p)  # P(B <= lower - 1) < a <= P(B <= lower)
+    upper = _binom_ppf(1.0 - a, n, p) + 1  # P(B <= upper - 1) >= 1 - a
+    return lower, upper
+
+
+def percentile_interval(y, percentile: float, level: float = 0.95) -> dict:
+    """The sample ``percentile`` of y and its distribution-free ``level`` interval
+    (``interval_ranks``).  A +inf in y (a sample that failed) ranks above every value, so it
+    can only raise the estimate and the interval (never make them optimistic); an end past
+    the sample is +-inf.  Returns {"value", "ci": [lo, hi], "ranks": [l, u], "n"}."""
+    y = np.sort(np.asarray(y, float))
+    n = y.size
+    l_, u_ = interval_ranks(n, percentile, level)
+    lo = -np.inf if l_ < 1 else float(y[l_ - 1])
+    hi = np.inf if u_ > n else float(y[u_ - 1])
+    fin = np.where(np.isfinite(y), y, 1e300)  # inf - inf would interpolate to NaN
+    v = float(np.percentile(fin, percentile))
+    value = v if v <= (y[np.isfinite(y)].max() if np.isfinite(y).any() else -np.inf) else np.inf
+    return {"value": value, "ci": [lo, hi], "ranks": [int(l_), int(u_)], "n": int(n)}

@@ -353,8 +353,11 @@ ALLOWED = {
     "the limit; at 0 the joint has no kinematic irregularity)",
     "metric": ", ".join(ALLOC_METRICS),
     "n_samples": "an integer >= 2",
-    "verify_samples": "an integer >= 2",
+    "verify_samples": "an integer >= 368 at P99 (in general >= log(0.025) / log(p): fewer fresh "
+    "joints give the percentile's 95 % interval no upper end)",
     "confidence": "a number in (0, 1), or unset (None: the sample percentile)",
+    "max_corrections": "an integer >= 0",
+    "slack": "a number in (0, 1)",
 }
 
 
@@ -380,7 +383,12 @@ class AllocationProblem:
     n_samples, seed: the optimisation's common random numbers.
     confidence: None (the sample percentile) or c in (0, 1): the order statistic that bounds
         the percentile from above with confidence c (conservative; needs more samples).
-    verify_samples, verify_seed: the fresh check after convergence (another seed).
+    verify_samples, verify_seed: the fresh check: joints per angle (a P99's 95 % interval
+        on 10,000 spans ranks 9,880-9,920), round k on seed ``verify_seed + k`` (``verify``).
+    max_corrections: rounds of the correction loop after the first check (each scales the
+        free tolerances by what the previous round measured and checks them on fresh joints).
+    slack: a round that holds is still corrected (loosened) when its percentile at the
+        governing angle is under (1 - slack) x the target: needlessly tight.
     """
 
     target_pct: float = 0.1
@@ -397,8 +405,10 @@ class AllocationProblem:
     n_samples: int = 64
     seed: int = 0
     confidence: float | None = None
-    verify_samples: int = 512
+    verify_samples: int = 10_000
     verify_seed: int | None = None
+    max_corrections: int = 3
+    slack: float = 0.05
 
     def __post_init__(self):
         def bad(what, v, allowed):
@@ -441,10 +451,21 @@ class AllocationProblem:
             bad("verify_samples", self.verify_samples, ALLOWED["verify_samples"])
         if self.confidence is not None and not 0 < self.confidence < 1:
             bad("confidence", self.confidence, ALLOWED["confidence"])
+        if not isinstance(self.max_corrections, int) or self.max_corrections < 0:
+            bad("max_corrections", self.max_corrections, ALLOWED["max_corrections"])
+        if not (isinstance(self.slack, (int, float)) and 0 < self.slack < 1):
+            bad("slack", self.slack, ALLOWED["slack"])
         vs = self.seed + 1_000_003 if self.verify_seed is None else self.verify_seed
-        if vs == self.seed:
-            bad("verify_seed", vs, "a seed other than the optimisation's (an independent check)")
+        if vs <= self.seed <= vs + self.max_corrections:
+            bad("verify_seed", vs, f"a seed other than the optimisation's ({self.seed}) for "
+                f"each of the {self.max_corrections + 1} rounds of the check (seeds "
+                "verify_seed .. verify_seed + max_corrections): an independent check")
         object.__setattr__(self, "verify_seed", vs)
+        fresh = samples_needed(self.percentile, 0.975)  # for the interval to have an upper end
+        if self.verify_samples < fresh:
+            bad("verify_samples", self.verify_samples, f"an integer >= {fresh} (fewer fresh "
+                f"joints give P{self.percentile:g}'s 95 % interval no upper end, so the check "
+                "could never hold)")
         need = samples_needed(self.percentile, self.confidence)
         if self.n_samples < need:
             bad("n_samples", self.n_samples, f"an integer >= {need} (fewer cannot bound "

@@ -121,7 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--samples", type=int, help="optimisation samples per angle (default 64)")
     a.add_argument("--confidence", type=float,
                    help="bound the percentile from above with this confidence, e.g. 0.9")
-    a.add_argument("--verify-samples", type=int, help="fresh verification samples (default 512)")
+    a.add_argument("--verify-samples", type=int,
+                   help="fresh joints per angle in each round of the check (default 10000)")
+    a.add_argument("--max-corrections", type=int,
+                   help="rounds of the correction loop after the first check (default 3)")
     a.add_argument("--seed", type=int, help="PRNG seed of the optimisation samples (default 0)")
     a.add_argument("--optimiser", choices=["adam", "lbfgs"], help="optax method (default adam)")
     a.add_argument("--max-iter", type=int, help="iteration limit (default 60)")

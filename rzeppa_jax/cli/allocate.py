@@ -56,24 +56,42 @@ def allocation_markdown(rep: dict) -> str:
         act = "yes" if float(b) in rep["active_constraints_beta_deg"] else "no"
         lines.append(f"| {b} | {q:.4g} | {act} |")
     if rep["verification"]:
+        last = rep["verification_rounds"][-1]
         lines += [
             "",
-            f"Verification on {rep['verification'][0]['n']} fresh samples per angle (seed "
-            f"{pb['verify_seed']}):",
+            f"Verification on {rep['verification'][0]['n']} fresh joints per angle (round "
+            f"{last['round']}, seed {last['seed']}; joints the optimisation never saw), the "
+            f"percentile with its distribution-free {100 * rep['confidence_level']:g} % "
+            "interval; the target holds where the interval's upper end is under it:",
             "",
-            f"| beta [deg] | P{pb['percentile']:g} [%] | 95 % CI [%] | meets the target | "
-            "share above target (allowed) |",
-            "|---|---|---|---|---|",
+            f"| beta [deg] | P{pb['percentile']:g} [%] | 95 % interval [%] | holds | "
+            "share above target (allowed) | failed joints |",
+            "|---|---|---|---|---|---|",
         ]
         for v in rep["verification"]:
             lines.append(
                 f"| {v['beta_deg']:g} | {v['percentile_pct']:.4g} | {v['ci95_pct'][0]:.4g} .. "
                 f"{v['ci95_pct'][1]:.4g} | {'yes' if v['holds'] else 'NO'} | "
                 f"{100 * v['fraction_above_target']:.2f} % ({100 * v['allowed_fraction_above']:.2g}"
-                " %) |"
+                f" %) | {v['n_failed']} |"
             )
+        m = rep["margin"]
         verdict = "holds" if rep["target_holds_on_fresh_sample"] else "does NOT hold"
-        lines += ["", f"The target {verdict} on the fresh sample."]
+        lines += ["", f"The target {verdict} on the fresh joints. Margin at the governing "
+                  f"angle ({m['beta_deg']:g} deg): P{pb['percentile']:g} = "
+                  f"{m['percentile_over_target']:.3f} x the target, its interval's upper end "
+                  f"{m['upper_over_target']:.3f} x."]
+        if len(rep["verification_rounds"]) > 1:
+            lines += ["", "Rounds of the check (each on joints of its own seed; a correction "
+                      "scales the free tolerances by what the round before it measured):", "",
+                      "| round | seed | scale | why | cost | governing P [%] | upper end [%] |",
+                      "|---|---|---|---|---|---|---|"]
+            for r in rep["verification_rounds"]:
+                why = r["reason"] or "the optimiser's answer"
+                g = max(r["verification"], key=lambda v: v["ci95_pct"][1])
+                lines.append(f"| {r['round']} | {r['seed']} | {r['scale']:.4f} | "
+                             f"{why} | {r['cost']:.4g} | "
+                             f"{g['percentile_pct']:.4g} | {g['ci95_pct'][1]:.4g} |")
     lines += ["", f"Stopping: {rep['stopping']} ({rep['iterations']} iterations, "
               f"{rep['model_evaluations']} model evaluations, {rep['wall_time_s']:.0f} s)."]
     return "\n".join(lines) + "\n"
@@ -95,6 +113,7 @@ def _problem(args, study, writer: bool = True):
     conf = dict(study.allocation)
     flags = {"target_pct": args.target, "percentile": args.percentile,
              "samples": args.samples, "verify_samples": args.verify_samples,
+             "max_corrections": args.max_corrections,
              "seed": args.seed, "confidence": args.confidence, "cost": args.cost,
              "optimiser": args.optimiser, "max_iter": args.max_iter,
              "metric": args.metric}
@@ -180,7 +199,8 @@ def cmd_allocate(args) -> int:
                          for r in rep["tolerances"])
         verdict = ("holds" if rep["target_holds_on_fresh_sample"] else "does NOT hold")
         print(f"  {rows}\n  cost {rep['cost']:.4g} = {rep['cost_ratio_to_baseline']:.3f} x the "
-              f"ISO m baseline; the target {verdict} on {problem.verify_samples} fresh samples"
+              f"ISO m baseline; the target {verdict} on {problem.verify_samples} fresh joints "
+              f"per angle (upper end of the 95 % interval; {rep['corrections']} correction(s))"
               f"\n  wrote {out}/allocation.json, allocation.md, convergence.png, histogram.png, "
               f"run.json{html}", file=sys.stderr)
     return 0
