@@ -321,8 +321,12 @@ def test_infeasible_target_says_tightest_achievable():
 # Issue 24, must-show 2 (default suite): a P90 allocation checked on 2,000 fresh joints, and
 # the correction loop from a start that misses.  64 angles a revolution (the refined check
 # looks between them): half the 128's time for the same claims; 32 optimisation samples and 4
-# iterations: the loop under test corrects whatever the optimiser leaves.
-P90 = dict(percentile=90.0, betas_deg=(15.0,), n_samples=32, verify_samples=2000)
+# iterations: the loop under test corrects whatever the optimiser leaves.  Slack 0.1: on 2,000
+# joints a P90's estimate has a standard deviation of ~0.9 % (its 95 % interval is +-1.8 %),
+# and its upper end sits 2.1 % over it, so the default slack's window (P90 in 0.95 .. 0.979 x
+# the target) is +-1.6 sigma wide: one round in ~8 would land outside it by chance alone
+# (measured: rounds 2-4 of one run at 0.935, 0.943, 0.955); 0.1 gives +-3.3 sigma.
+P90 = dict(percentile=90.0, betas_deg=(15.0,), n_samples=32, verify_samples=2000, slack=0.1)
 P90_SETTINGS = dict(samples_per_revolution=64)
 
 
@@ -358,11 +362,11 @@ def test_p90_allocation_holds_by_the_upper_bound_on_fresh_joints(p90_allocation)
     est = percentile_interval(y, 90.0)
     assert abs(100 * est["ci"][1] - last["ci95_pct"][1]) <= 1e-12 * T
     # the loop stopped by its rule, not by running out of rounds: the last round holds and
-    # is not needlessly tight (P90 >= 0.95 x the target), or its interval is too wide to be
+    # is not needlessly tight (P90 >= 0.9 x the target), or its interval is too wide to be
     f, why = correction_factor(rounds[-1]["verification"], T / 100, rep["problem"]["slack"])
     assert why is None and f == 1.0
     w = last["ci95_pct"][1] / last["percentile_pct"]
-    assert last["percentile_pct"] >= 0.95 * T or 0.95 * w >= 1.0
+    assert last["percentile_pct"] >= 0.9 * T or 0.9 * w >= 1.0
     assert rep["margin"]["upper_over_target"] <= 1.0
     # tolerances: the optimiser's, times the product of the scales (all five are free here)
     t_opt = np.asarray(rep["optimised_tolerances"])

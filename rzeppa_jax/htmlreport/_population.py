@@ -111,7 +111,7 @@ def _alloc_answer(d: dict) -> list:
             " × that of the ISO 2768 m baseline."]
     ver = d.get("verification") or []
     if ver:
-        g = max(range(len(ver)), key=lambda i: ver[i]["percentile_pct"])
+        g = max(range(len(ver)), key=lambda i: ver[i]["ci95_pct"][1])
         v = ver[g]
         verdict = "holds" if d["target_holds_on_fresh_sample"] else "does NOT hold"
         ans += [f" The target {verdict} on {v['n']} fresh joints per angle: at the governing "
@@ -120,21 +120,26 @@ def _alloc_answer(d: dict) -> list:
                 num(d, A, f"verification.{g}.percentile_pct", "%"), " (95 % interval ",
                 num(d, A, f"verification.{g}.ci95_pct.0", "%"), " .. ",
                 num(d, A, f"verification.{g}.ci95_pct.1", "%"), ") against the target ",
-                num(d, A, "problem.target_pct", "%"), "."]
+                num(d, A, "problem.target_pct", "%"),
+                " (it holds where the interval's upper end is under the target)"
+                + (f", after {d['corrections']} correction(s) of the tolerances"
+                   if d.get("corrections") else "") + "."]
     return ans
 
 
 def _alloc_warnings(d: dict) -> list:
     w = json_warnings(d)
     if d.get("verification") and not d["target_holds_on_fresh_sample"]:
-        w.append(["The target does NOT hold on the fresh joints: the percentile exceeds it at "
-                  "one angle at least (table below); tighten the target or add samples."])
+        w.append(["The target does NOT hold on the fresh joints: the upper end of the "
+                  "percentile's 95 % interval exceeds it at one angle at least (table below), "
+                  "after every correction allowed; raise max_corrections or loosen the target."])
     if not d.get("converged", True):
         w.append([f"The optimiser did not converge ({d.get('stopping')}); the tolerances are "
                   "the best feasible iterate found, not the optimum."])
     failed = sum(v.get("n_failed", 0) for v in d.get("verification") or [])
     if failed:
-        w.append([f"{failed} fresh joints did not converge and are left out of the check."])
+        w.append([f"{failed} fresh joints did not converge; the check counts them above "
+                  "every value (never left out)."])
     return w
 
 
@@ -155,8 +160,8 @@ def _alloc_tables(d: dict) -> list:
     if ver:
         p = f"P{pb['percentile']:g}"
         tables.append(Table(
-            f"Verification on fresh joints (seed {pb['verify_seed']})",
-            ["β [°]", "joints", f"fresh {p} [%]", "95 % interval [%]", "meets the target",
+            f"Verification on fresh joints (seed {ver[0].get('seed', pb['verify_seed'])})",
+            ["β [°]", "joints", f"fresh {p} [%]", "95 % interval [%]", "holds (upper end)",
              "share above target"],
             [[Num(v["beta_deg"], digits=3), str(v["n"]),
               num(d, A, f"verification.{i}.percentile_pct"),
