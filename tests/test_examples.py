@@ -167,12 +167,12 @@ def test_example_allocation_runs(tmp_path, open_report):
     rep = again
     need = {f"allocation.json#tolerances.{i}.tolerance" for i in range(len(rep["tolerances"]))}
     need |= {"allocation.json#cost_ratio_to_baseline", "allocation.json#problem.target_pct"}
-    g = max(range(len(rep["verification"])), key=lambda i: rep["verification"][i]["percentile_pct"])
+    g = max(range(len(rep["verification"])), key=lambda i: rep["verification"][i]["ci95_pct"][1])
     need |= {f"allocation.json#verification.{g}.percentile_pct",
              f"allocation.json#verification.{g}.ci95_pct.1"}
     assert need <= page["refs"], need - page["refs"]
     assert "Put on the drawing" in page["answer"]
     verdict = "holds" if rep["target_holds_on_fresh_sample"] else "does NOT hold"
-    assert f"The target {verdict} on 16 fresh joints" in page["answer"]
+    assert f"The target {verdict} on 20 fresh joints" in page["answer"]
     # three iterations cannot converge: the page says so where it stands out
     assert rep["converged"] or "did not converge" in page["text"].split("Key numbers")[0]
