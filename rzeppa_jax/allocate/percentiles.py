@@ -64,7 +64,6 @@ def samples_needed(percentile: float, confidence: float | None) -> int:
     return max(2, math.ceil(math.log(1.0 - confidence) / math.log(percentile / 100.0)))
 
 
-
 def binom_cdf(k: int, n: int, p: float) -> float:
     """P(X <= k), X ~ Binomial(n, p), as the regularised incomplete beta I_{1-p}(n - k, k + 1)
     (one evaluation at any n, where ``_binom_cdf`` sums k + 1 terms)."""

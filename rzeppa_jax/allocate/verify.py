@@ -15,8 +15,10 @@ loosened), the free tolerances are scaled by the factor that brings that round's
 upper end to ``aim`` x target, where ``aim`` sits halfway between the target and the upper end
 of a percentile at ``1 - slack`` of it (the irregularity is close to homogeneous of degree 1
 in the tolerances: the optimiser's own assumption, ``optimiser._onto_constraint``), and the
-next round checks the result on fresh joints.  Every round, its seed and its scale are in the
-report.
+next round checks the result on fresh joints.  The scale aims from the percentile of every
+round's joints so far, each scaled to the current tolerances (``pooled_percentile``): after
+k rounds its scatter is about 1 / sqrt(k) of one round's, where the homogeneity holds.  Every round,
+its seed and its scale are in the report.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import math
 
 import numpy as np
 
-from ..montecarlo import monte_carlo
+from ..montecarlo import monte_carlo, wilson_interval
 from ..units import DEG
 from .percentiles import percentile_interval
 
@@ -36,8 +38,8 @@ BASELINE_SAMPLES = 2000  # the baseline's histogram (a figure, not a check)
 
 def verification_settings(settings, metric: str):
     """The solution path of the fresh check: the peak-to-peak refined between the samples
-    where the path can (the batched quasi-static engine); the other metrics are those of the
-    samples (an RMS or an order amplitude of 128 samples is exact to far below a percent)."""
+    where the path can (the batched quasi-static engine); the other metrics (an RMS, an order
+    amplitude: averages over the revolution, not extremes) are those of the samples."""
     if metric == "peak_to_peak" and hasattr(settings, "refine"):
         return dataclasses.replace(settings, refine=True)
     return settings
@@ -58,8 +60,6 @@ def fresh_check(problem, params, settings, spec, seed: int, log, out_dir=None,
         y = np.where(res.ok, res.samples[problem.metric], np.inf)
         est = percentile_interval(y, p, LEVEL)
         k = int(np.sum(y > target))
-        from ..montecarlo import wilson_interval
-
         records.append({
             "beta_deg": b_deg, "n": int(y.size), "n_failed": int(np.sum(~res.ok)),
             "n_retried": res.summary["n_retried"], "seed": seed,
