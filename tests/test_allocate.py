@@ -393,7 +393,7 @@ def test_correction_loop_brings_a_missing_start_under_the_target(p90_allocation)
     posed = _Posed.of(problem)
     t = np.array([r["tolerance"] for r in p90_allocation.report["tolerances"]])
     u0 = np.log(t * 1.1 * posed.fac)
-    u, rounds, values, _ = _verify_and_correct(
+    u, rounds, values = _verify_and_correct(
         posed, JointParams(), QuasiStaticSettings(**P90_SETTINGS), u0, EvaluationStore(),
         False, Log(False))
     first, last = rounds[0]["verification"][0], rounds[-1]["verification"][0]

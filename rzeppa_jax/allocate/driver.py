@@ -26,6 +26,7 @@ from .verify import (
     LEVEL,
     correction_factor,
     fresh_check,
+    governing,
     pooled_percentile,
     scaled,
     verification_settings,
@@ -165,8 +166,8 @@ def _optimise(posed: _Posed, con: PercentileConstraint, optimiser, log):
 
 
 def _verify_and_correct(posed: _Posed, params, settings, u, store, resume, log):
-    """(log t, rounds, fresh values of the last round per angle, its seed): the fresh check
-    and the correction loop (``verify`` module docstring)."""
+    """(log t, rounds, fresh values of the last round per angle [%]): the fresh check and the
+    correction loop (``verify`` module docstring)."""
     problem = posed.problem
     vset = verification_settings(settings, problem.metric)
     fresh_dir = None if store.dir is None else store.dir / "fresh"
@@ -196,7 +197,7 @@ def _verify_and_correct(posed: _Posed, params, settings, u, store, resume, log):
         u = u_new
         logs.append(logs[-1] + math.log(factor))
     values = {b: 100 * v[np.isfinite(v)] for b, v in seen[-1].items()}  # [%], for the figure
-    return u, rounds, values, rounds[-1]["seed"]
+    return u, rounds, values
 
 
 def _tolerance_rows(posed: _Posed, t_eng) -> list[dict]:
@@ -265,10 +266,10 @@ def allocate(problem: AllocationProblem, params: JointParams | None = None, sett
     t_opt_s = time.perf_counter() - t_start
     u_best, rounds, samples, base_samples = u_opt, [], {}, {}
     if verify:
-        u_best, rounds, samples, seed = _verify_and_correct(posed, params, settings, u_opt,
-                                                            store, resume, log)
+        u_best, rounds, samples = _verify_and_correct(posed, params, settings, u_opt, store,
+                                                      resume, log)
     if verify and baseline_histogram:  # the baseline's joints at the governing angle
-        gov = max(rounds[-1]["verification"], key=lambda r: r["ci95_pct"][1])["beta_deg"]
+        gov, seed = governing(rounds[-1]["verification"])["beta_deg"], rounds[-1]["seed"]
         n = min(BASELINE_SAMPLES, problem.verify_samples)
         log(f"  the baseline (ISO m) on {n} of those joints at beta = {gov:g} deg ...")
         _, base = fresh_check(dataclasses.replace(problem, betas_deg=(gov,)), params,
@@ -293,7 +294,7 @@ def _report(posed, optimiser, u_opt, u_best, q_best, lam, converged, reason, it,
     c_base = posed.cost(np.log(posed.base_eng * posed.fac))[0]
     g_best = q_best / problem.target - 1
     last = rounds[-1]["verification"] if rounds else []
-    gov = max(last, key=lambda r: r["ci95_pct"][1]) if last else None
+    gov = governing(last) if last else None
     return {
         "problem": _problem_record(problem),
         "tolerances": _tolerance_rows(posed, np.exp(u_best) / posed.fac),

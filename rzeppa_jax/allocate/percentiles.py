@@ -110,7 +110,14 @@ def percentile_interval(y, percentile: float, level: float = 0.95) -> dict:
     l_, u_ = interval_ranks(n, percentile, level)
     lo = -np.inf if l_ < 1 else float(y[l_ - 1])
     hi = np.inf if u_ > n else float(y[u_ - 1])
-    fin = np.where(np.isfinite(y), y, 1e300)  # inf - inf would interpolate to NaN
-    v = float(np.percentile(fin, percentile))
-    value = v if v <= (y[np.isfinite(y)].max() if np.isfinite(y).any() else -np.inf) else np.inf
-    return {"value": value, "ci": [lo, hi], "ranks": [int(l_), int(u_)], "n": int(n)}
+    return {"value": sample_percentile(y, percentile), "ci": [lo, hi],
+            "ranks": [int(l_), int(u_)], "n": int(n)}
+
+
+def sample_percentile(y, percentile: float) -> float:
+    """np.percentile of y with failed samples at +inf: a percentile that reaches past the
+    largest finite value (into the failures) is +inf, not an interpolation towards them."""
+    y = np.asarray(y, float)
+    fin = np.isfinite(y)
+    v = float(np.percentile(np.where(fin, y, 1e300), percentile))  # inf - inf would be NaN
+    return v if fin.any() and v <= y[fin].max() else math.inf

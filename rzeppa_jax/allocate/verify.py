@@ -30,7 +30,7 @@ import numpy as np
 
 from ..montecarlo import monte_carlo, wilson_interval
 from ..units import DEG
-from .percentiles import percentile_interval
+from .percentiles import percentile_interval, sample_percentile
 
 LEVEL = 0.95  # two-sided: the upper end bounds the percentile with 97.5 % confidence
 BASELINE_SAMPLES = 2000  # the baseline's histogram (a figure, not a check)
@@ -80,6 +80,11 @@ def fresh_check(problem, params, settings, spec, seed: int, log, out_dir=None,
     return records, values
 
 
+def governing(records) -> dict:
+    """The record of the governing angle: the one whose interval's upper end is highest."""
+    return max(records, key=lambda r: r["ci95_pct"][1])
+
+
 def correction_factor(records, target: float, slack: float,
                       pooled: dict | None = None) -> tuple[float, str | None]:
     """(scale for the free tolerances, why) after one round, or (1, None) when it holds and is
@@ -91,7 +96,7 @@ def correction_factor(records, target: float, slack: float,
     current tolerances (``pooled_percentile``): the scale then aims from that estimate, of
     k times the joints, with the round's own interval width (the next round is judged on a
     round's joints alone); None: from the round's estimate."""
-    gov = max(records, key=lambda r: r["ci95_pct"][1])
+    gov = governing(records)
     upper, value = gov["ci95_pct"][1] / 100, gov["percentile_pct"] / 100
     if not math.isfinite(upper):
         return 0.8, "the upper end is infinite (failed joints reach into the interval)"
@@ -117,11 +122,8 @@ def pooled_percentile(rounds_values, log_scales, percentile: float) -> float:
     """The percentile of every round's joints at one angle, each round's values times
     exp(log_scales[-1] - log_scales[j]): what its joints would give at the current
     tolerances if the irregularity were homogeneous of degree 1 in them (+inf stays)."""
-    y = np.concatenate([v * math.exp(log_scales[-1] - c) for v, c in
-                        zip(rounds_values, log_scales)])
-    fin = np.where(np.isfinite(y), y, 1e300)
-    v = float(np.percentile(fin, percentile))
-    return v if v < 1e300 else math.inf
+    return sample_percentile(np.concatenate([v * math.exp(log_scales[-1] - c) for v, c in
+                                             zip(rounds_values, log_scales)]), percentile)
 
 
 def scaled(u, lower, upper, factor: float):

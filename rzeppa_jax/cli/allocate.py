@@ -21,6 +21,8 @@ from ._common import (
 
 def allocation_markdown(rep: dict) -> str:
     """The allocation report as markdown (what an engineer puts on the drawing)."""
+    from ..allocate.verify import governing
+
     pb = rep["problem"]
     lines = [
         f"# Tolerance allocation: P{pb['percentile']:g} of the {pb['metric'].replace('_', ' ')}"
@@ -88,7 +90,7 @@ def allocation_markdown(rep: dict) -> str:
                       "|---|---|---|---|---|---|---|"]
             for r in rep["verification_rounds"]:
                 why = r["reason"] or "the optimiser's answer"
-                g = max(r["verification"], key=lambda v: v["ci95_pct"][1])
+                g = governing(r["verification"])
                 lines.append(f"| {r['round']} | {r['seed']} | {r['scale']:.4f} | "
                              f"{why} | {r['cost']:.4g} | "
                              f"{g['percentile_pct']:.4g} | {g['ci95_pct'][1]:.4g} |")
