@@ -39,6 +39,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import optimistix as optx
 
 from .kinematics import TWIST, Model
 from .state import STATE_SCALE, start_guess
@@ -181,14 +182,19 @@ def _live(s, max_steps):
     return ~s.done & (s.lane <= max_steps)
 
 
-def _pass(evaluate, plain, max_steps, rtol, atol, solve=spd_solve):
+def _pass(evaluate, plain, max_steps, rtol, atol, solve=spd_solve, cap=None):
     """One Newton pass of ``_solve_angle`` over a state's lanes (any leading shape), G and
-    G_z from ``evaluate``, the normal equations by ``solve``; lanes not live are held."""
+    G_z from ``evaluate``, the normal equations by ``solve``, each step shortened to at most
+    ``cap`` state units in every coordinate (None: no limit; ``SolverHints.max_newton_step``);
+    lanes not live are held."""
     def newton_pass(s):
         z, g, jac, mu, length, done, lane, last = s
         running = _live(s, max_steps)
         primed = lane > 0  # a lane's first pass is no step
-        step = jnp.where(primed[..., None], -solve(*normal_equations(g, jac, mu)), 0.0)
+        step = -solve(*normal_equations(g, jac, mu))
+        if cap is not None:
+            step = step * jnp.minimum(1.0, cap / jnp.max(jnp.abs(step), axis=-1, keepdims=True))
+        step = jnp.where(primed[..., None], step, 0.0)
         zt = z + length[..., None] * step
         gt, jact = evaluate(zt)
         finite = jnp.all(jnp.isfinite(gt), axis=-1) & jnp.all(jnp.isfinite(zt), axis=-1)
@@ -226,7 +232,7 @@ def _pass(evaluate, plain, max_steps, rtol, atol, solve=spd_solve):
     return newton_pass
 
 
-def _rounds(evaluate, lanes, st_f, sizes, plain, max_steps, rtol, atol):
+def _rounds(evaluate, lanes, st_f, sizes, plain, max_steps, rtol, atol, cap=None):
     """The live lanes of a flat pass state ``st_f`` (lanes, ...), ``sizes[0]`` at a time (the
     live ones first, the batch filled with held lanes), each batch iterated until at most
     ``sizes[1]`` of its lanes run (none, at the last size), those then iterated the same way
@@ -243,14 +249,14 @@ def _rounds(evaluate, lanes, st_f, sizes, plain, max_steps, rtol, atol):
         # the normal equations by the sweep's pivoted_solve, not a second written-out Cholesky
         # (which cost 1.5-2 s of compile, 2026-12-22) nor LAPACK (no LAPACK in the sweep)
         one_pass = _pass(lambda zt: evaluate(zt, *args), plain, max_steps, rtol, atol,
-                         pivoted_solve)
+                         pivoted_solve, cap)
         sub, k = jax.lax.while_loop(lambda c: jnp.sum(_live(c[0], max_steps)) > stop,
                                     lambda c: (one_pass(c[0]), c[1] + 1),
                                     (jax.tree.map(lambda x: x[pick], st_f),
                                      jnp.zeros((), jnp.int32)))
         ks = (k,)
         if rest:
-            sub, more = _rounds(evaluate, args, sub, rest, plain, max_steps, rtol, atol)
+            sub, more = _rounds(evaluate, args, sub, rest, plain, max_steps, rtol, atol, cap)
             ks = ks + more
         return (jax.tree.map(lambda x, y: x.at[pick].set(y), st_f, sub),
                 tuple(p + q for p, q in zip(passes, ks)))
@@ -273,7 +279,7 @@ def _compacted(settings, models, theta, data, state, sizes, plain, max_steps, rt
     def evaluate(zt, th, joint, d):
         return per_lane(zt, th, jax.tree.map(lambda x: x[joint], models), d)
     st_f, passes = _rounds(evaluate, lanes, jax.tree.map(flat, state), sizes, plain,
-                           max_steps, rtol, atol)
+                           max_steps, rtol, atol, models.contact.hints.max_newton_step)
     return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), st_f), passes
 
 
@@ -313,7 +319,8 @@ def _solve_angle(settings, models, theta, z, mu0, plain, active, max_steps, rtol
                        jnp.zeros(shape, jnp.int32), jnp.full(shape, jnp.inf))
 
     evaluate = jax.vmap(jax.vmap(settings._value_and_state_jacobian, in_axes=(0, 0, None, 0)))
-    one_pass = _pass(lambda zt: evaluate(zt, theta, models, data), plain, max_steps, rtol, atol)
+    one_pass = _pass(lambda zt: evaluate(zt, theta, models, data), plain, max_steps, rtol, atol,
+                     cap=models.contact.hints.max_newton_step)
     state, full_passes = jax.lax.while_loop(  # the whole batch while many lanes run
         lambda c: jnp.sum(_live(c[0], max_steps)) > small, lambda c: (one_pass(c[0]), c[1] + 1),
         (state, jnp.zeros((), jnp.int32)))
@@ -369,15 +376,44 @@ def sweep(models: Model, settings, atol, roots: bool = False, path: bool = False
     ``path`` (and not ``roots``), the roots z and the path rates z' (joints, n, 15) each, in
     angle order (``qs_extrema``)."""
     theta = angles(settings)
-    start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
-        models, theta[:, 0])
-    ok, out = _continue(models, settings, atol, theta, 2.0 * math.pi / theta.size, start,
-                        jnp.zeros_like(start), roots=roots, path=path)
+    dtheta = 2.0 * math.pi / theta.size
+    if models.contact.hints.trust_region_start:
+        z, v, started = trust_region_starts(models, settings, theta[:, 0])
+        ok, out = _continue(models, settings, atol, theta, dtheta, z, v, start=False,
+                            roots=roots, path=path)
+        ok = ok & started
+    else:
+        start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
+            models, theta[:, 0])
+        ok, out = _continue(models, settings, atol, theta, dtheta, start,
+                            jnp.zeros_like(start), roots=roots, path=path)
     r, its = _angle_order(out[0]), out[1]
     ok = jnp.all(ok, axis=-1)
     if roots or path:
         return r, ok, its, _angle_order(out[2]), _angle_order(out[3])
     return r, ok, its
+
+
+def trust_region_starts(models: Model, settings, theta0):
+    """The roots at each chain's first angle ``theta0`` (chains,) for every joint, by the
+    per-joint engine's search (``quasistatic._solve_one``: optimistix's trust region from the
+    contact model's start guess, then Newton), with the path rate there: (z, z', converged),
+    each (joints, chains, ...); forward only.  For a contact model that asks for it
+    (``SolverHints.trust_region_start``): from a guess with the balls floating in their play,
+    the damped search's Marquardt scaling (diag J^T J, 1e-10 in a ball's soft directions)
+    stalls, and its small steps pass the step test far from the root (measured on the
+    clearance model: "converged" lanes at |G| = 5e-4 to 0.5 N m)."""
+    from .quasistatic import _solve_one
+
+    def one(model, th):
+        z, result, _ = _solve_one(model, th, settings)
+        jac = value_and_jacobian(settings._residual, z, th, model)[1]
+        v = -pivoted_solve(jac[:, :-1], jac[:, -1])
+        good = (result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(v))
+        return z, v, good
+
+    return jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None))(
+        jax.lax.stop_gradient(models), theta0)
 
 
 def _continue(models: Model, settings, atol, theta, dtheta, z, v, start=True,

@@ -163,9 +163,8 @@ class QuasiStaticSettings(AbstractSolutionPath):
 
     def irregularity_batch(self, models: Model):
         """(r, ok) of a batch of joints (``models`` with a leading batch axis), as
-        ``irregularity`` of each; the "batched" engine, where the contact model allows it
-        (a model that asks for the trust region along the continuation, and ``robust``
-        settings, take the per-joint engine)."""
+        ``irregularity`` of each; the "batched" engine unless ``robust`` settings (which
+        take the per-joint engine)."""
         if not self.batched_engine(models):
             return super().irregularity_batch(models)
         r, ok, _ = qs_batched.sweep(models, self, _newton_atol(self, models))
@@ -221,15 +220,14 @@ class QuasiStaticSettings(AbstractSolutionPath):
 
     def batched_engine(self, models: Model) -> bool:
         """Whether ``irregularity_batch`` takes the batched engine for these models (static)."""
-        return (self.engine == "batched" and not self.robust
-                and not models.contact.hints.continuation_trust_region)
+        return self.engine == "batched" and not self.robust
 
     def roots_batch(self, models: Model):
         """A batch's sweep with its roots: (r, ok, z, jac), z (joints, n, 15) and
         [G_z | G_theta] there (joints, n, 15, 16) in angle order, for ``rates_at_roots``;
         forward only (no gradient flows through).  The batched engine's (``qs_batched.sweep``
-        with ``roots``) where it applies, else each joint's sweep (the per-joint engine, the
-        clearance model's) and the Jacobian at its roots."""
+        with ``roots``) where it applies, else each joint's sweep (the per-joint engine) and
+        the Jacobian at its roots."""
         models = jax.lax.stop_gradient(models)
         g = self._residual
         if self.batched_engine(models):

@@ -18,6 +18,7 @@ import pytest
 import rzeppa_jax as rz
 from rzeppa_jax import cli, metrics, study
 from rzeppa_jax.geometry import E_Z, outer_axis
+from rzeppa_jax.kinematics import make_model
 from rzeppa_jax.params import MM, ClearanceContact
 
 pytestmark = pytest.mark.xdist_group("clearance")  # one worker compiles each program once
@@ -104,6 +105,34 @@ def test_global_statics(statics, case):
     c2 = p.torque * np.tan(7.5 * rz.DEG)
     np.testing.assert_allclose(float(metrics.mean(inner)), c2, rtol=1e-5)
     np.testing.assert_allclose(float(metrics.mean(outer)), c2, rtol=1e-5)
+
+
+def test_batched_engine_finds_the_per_joint_roots(statics):
+    """Monte Carlo's batched engine (``qs_batched``: each chain started by the per-joint
+    trust region, then Newton with steps capped at ``MAX_NEWTON_STEP``) on the ideal joint
+    and the paper's flatness error (balls lifting off in their play), default play, 15 deg,
+    pure statics: the irregularity of the per-joint engine's sweep (the same equations by
+    optimistix's solvers, trust region from every predictor) at every angle to 1e-6 of its
+    peak-to-peak.  Both stop at Newton's step test, 1e-4 units (``NEWTON_ATOL``) in the
+    balls' soft directions, against a twist that moves by ~1e2 units over the revolution
+    (the flatness case): the rates at two such roots agree to ~1e-6 of the excursion
+    (measured 3e-9 on 64 joints of the paper's tolerances, inertial loads on).  Without the
+    cap a loose ball's step (G over the 1e3 N/m of its regularising springs) threw a lane to
+    a false root 15 rad away; without the trust-region start the damped search stopped at
+    |G| = 0.5 N m."""
+    c = ClearanceContact()
+    params = rz.JointParams(contact=c)
+    cases = ("ideal", "flatness")
+    models = jax.tree.map(lambda *x: jnp.stack(x), *[
+        make_model(params, ERRORS[k](), 15.0 * rz.DEG) for k in cases])
+    assert STATICS.batched_engine(models)
+    r, ok = jax.jit(STATICS.irregularity_batch)(models)
+    assert np.all(np.asarray(ok))
+    refs = [np.asarray(statics(c, k, 15.0).irregularity) for k in cases]
+    scale = np.ptp(refs[1])  # the flatness case's (the ideal joint's is round-off)
+    for i, case in enumerate(cases):
+        np.testing.assert_allclose(np.asarray(r[i]), refs[i], rtol=0, atol=1e-6 * scale,
+                                   err_msg=case)
 
 
 @pytest.mark.slow  # stage 2: the running clearance sweep's program (~3.5 min cold)

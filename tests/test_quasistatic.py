@@ -478,3 +478,26 @@ def test_newtons_contraction_test_ends_earlier_at_the_same_roots(monkeypatch):
     assert np.max(np.abs(np.asarray(r) - np.asarray(r0)), axis=1).max() <= 1e-10 * p2p.min()
     lanes = np.asarray(p.lanes)  # (steps, joints, chains): one entry a lane and angle
     assert int(np.sum(p0.lanes)) - int(np.sum(lanes)) >= lanes.size / 3
+
+
+def test_a_capped_newton_step_is_shortened_to_the_cap():
+    """``SolverHints.max_newton_step``: on G(z) = z - z* with the root 1e6 units away, one
+    plain Newton pass of the batched engine moves every coordinate by the cap (1e3) in
+    proportion, the direction kept (the root's components 1e6 and -5e5: steps 1e3 and -5e2,
+    exactly: a linear G has the exact Newton step, scaled once); without the cap, the root."""
+    from rzeppa_jax import qs_batched as qb
+
+    root = jnp.array([[1e6, -5e5]])
+
+    def evaluate(z):
+        return z - root, jnp.broadcast_to(jnp.eye(2), z.shape + (2,))
+
+    def one_pass(cap):
+        z0 = jnp.zeros((1, 2))
+        g, jac = evaluate(z0)
+        s = qb._PassState(z0, g, jac, jnp.full(1, qb.NEWTON_DAMPING), jnp.ones(1),
+                          jnp.zeros(1, bool), jnp.ones(1, jnp.int32), jnp.full(1, jnp.inf))
+        return qb._pass(evaluate, True, 8, 1e-10, 1e-8, qb.pivoted_solve, cap)(s).z
+
+    np.testing.assert_allclose(np.asarray(one_pass(1e3)), [[1e3, -5e2]], rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(one_pass(None)), np.asarray(root), rtol=1e-9)

@@ -153,6 +153,14 @@ def seat_guess(model, theta, twist):
 # alone (2e-6 N m per unit) by ~1e-4 units; 1e-4 units (4.5e-12 m) is far below anything
 # physical, and the last Newton step still leaves the residual at round-off.
 NEWTON_ATOL = 1e-4
+# The batched engine's longest Newton step [state units]: 1e3 units is 45 um of ball travel
+# (over twice the default radial play) or 1 mrad of twist or tilt, far beyond any step from
+# the continuation's predictor to its root (its error is O(dtheta^2)), and far below the
+# steps a near-singular linearisation gives: a ball floating in its play is held by the
+# regularising springs alone (1e3 N/m), and with every ball loose the twist too, so that
+# G / k threw a lane 1.5e7 units (15 rad) to a false root (measured, 15 deg, paper's
+# tolerances).  A capped step only takes more passes.
+MAX_NEWTON_STEP = 1e3
 
 
 # ----------------------------------------------------------------------------- contacts
@@ -392,9 +400,12 @@ class ClearanceContact(AbstractContactModel):
     # soft across the contact normals (NEWTON_ATOL); seated balls need a looser trust region
     # and 4x its steps (40-70 measured at 15 deg, against 10-25 for the paper's springs); a
     # contact that opens or closes between two angles (lift-off) can throw plain Newton off,
-    # so the continuation runs the trust region from its predictor too (2-5 steps more)
+    # so the per-joint engine's continuation runs the trust region from its predictor too
+    # (2-5 steps more); the batched engine starts by that trust region and continues by
+    # Newton with steps capped at MAX_NEWTON_STEP
     hints = SolverHints(newton_atol=NEWTON_ATOL, trust_region_atol=1e-2, trust_region_steps=4,
-                        continuation_trust_region=True)
+                        continuation_trust_region=True, trust_region_start=True,
+                        max_newton_step=MAX_NEWTON_STEP)
 
     def __check_init__(self):
         for name, (lo, hi, unit, fac, allowed) in _RANGES.items():
