@@ -51,6 +51,18 @@ ERRORS = {
 }
 
 
+def _population_joint(i):
+    """Joint i of the paper's tolerances' population (seed 0), as ``rzeppa montecarlo``
+    draws it."""
+    from rzeppa_jax import montecarlo as mc
+
+    spec = mc.ToleranceSpec.paper()
+    return spec.scale(spec.standard_sample(jax.random.fold_in(jax.random.key(0), i)))
+
+
+ERRORS.update({f"population_{i}": (lambda i=i: _population_joint(i)) for i in (1, 2)})
+
+
 @pytest.fixture(scope="session")
 def statics():
     return _cache(STATICS)
@@ -109,9 +121,11 @@ def test_global_statics(statics, case):
 
 def test_batched_engine_finds_the_per_joint_roots(statics):
     """Monte Carlo's batched engine (``qs_batched``: each chain started by the per-joint
-    trust region, then Newton with steps capped at ``MAX_NEWTON_STEP``) on the ideal joint
-    and the paper's flatness error (balls lifting off in their play), default play, 15 deg,
-    pure statics: the irregularity of the per-joint engine's sweep (the same equations by
+    trust region, then Newton with steps capped at ``MAX_NEWTON_STEP``) on the ideal joint,
+    the paper's flatness error (balls lifting off in their play) and two joints of the
+    paper's tolerances' population (where the engine's own damped start "converged" to
+    points 0.2-3.8 peak-to-peaks off, measured), default play, 15 deg, pure statics: the
+    irregularity of the per-joint engine's sweep (the same equations by
     optimistix's solvers, trust region from every predictor) at every angle to 1e-6 of its
     peak-to-peak.  Both stop at Newton's step test, 1e-4 units (``NEWTON_ATOL``) in the
     balls' soft directions, against a twist that moves by ~1e2 units over the revolution
@@ -122,15 +136,15 @@ def test_batched_engine_finds_the_per_joint_roots(statics):
     |G| = 0.5 N m."""
     c = ClearanceContact()
     params = rz.JointParams(contact=c)
-    cases = ("ideal", "flatness")
+    cases = ("ideal", "flatness", "population_1", "population_2")
     models = jax.tree.map(lambda *x: jnp.stack(x), *[
         make_model(params, ERRORS[k](), 15.0 * rz.DEG) for k in cases])
     assert STATICS.batched_engine(models)
     r, ok = jax.jit(STATICS.irregularity_batch)(models)
     assert np.all(np.asarray(ok))
     refs = [np.asarray(statics(c, k, 15.0).irregularity) for k in cases]
-    scale = np.ptp(refs[1])  # the flatness case's (the ideal joint's is round-off)
     for i, case in enumerate(cases):
+        scale = np.ptp(refs[max(i, 1)])  # the ideal joint's is round-off: the flatness case's
         np.testing.assert_allclose(np.asarray(r[i]), refs[i], rtol=0, atol=1e-6 * scale,
                                    err_msg=case)
 
