@@ -184,9 +184,8 @@ def _live(s, max_steps):
 
 def _pass(evaluate, plain, max_steps, rtol, atol, solve=spd_solve, cap=None):
     """One Newton pass of ``_solve_angle`` over a state's lanes (any leading shape), G and
-    G_z from ``evaluate``, the normal equations by ``solve``, each step shortened to at most
-    ``cap`` state units in every coordinate (None: no limit; ``SolverHints.max_newton_step``);
-    lanes not live are held."""
+    G_z from ``evaluate``, the normal equations by ``solve``, steps shortened to at most
+    ``cap`` in any coordinate (``SolverHints.max_newton_step``); lanes not live are held."""
     def newton_pass(s):
         z, g, jac, mu, length, done, lane, last = s
         running = _live(s, max_steps)
@@ -395,16 +394,13 @@ def sweep(models: Model, settings, atol, roots: bool = False, path: bool = False
 
 
 def trust_region_starts(models: Model, settings, theta0):
-    """The roots at each chain's first angle ``theta0`` (chains,) for every joint, by the
-    per-joint engine's search (``quasistatic._solve_one``: optimistix's trust region from the
-    contact model's start guess, then Newton), with the path rate there: (z, z', converged),
-    each (joints, chains, ...); forward only.  For a contact model that asks for it
-    (``SolverHints.trust_region_start``): from a guess with the balls floating in their play,
-    the damped search's Marquardt scaling (diag J^T J, 1e-10 in a ball's soft directions)
-    stalls, and its small steps pass the step test far from the root (measured on the
-    clearance model: "converged" lanes at |G| = 5e-4 to 0.5 N m)."""
+    """(z, z', converged) (joints, chains, ...) at each chain's first angle ``theta0`` by the
+    per-joint engine's search (``quasistatic._solve_one``: trust region, then Newton), forward
+    only; where the contact model asks (``SolverHints.trust_region_start``): from balls
+    floating in their play the damped search's Marquardt scaling (diag J^T J, 1e-10 in a
+    ball's soft directions) stalls, its small steps passing the step test at |G| = 5e-4 to
+    0.5 N m (measured, clearance model)."""
     from .quasistatic import _solve_one
-
     def one(model, th):
         z, result, _ = _solve_one(model, th, settings)
         jac = value_and_jacobian(settings._residual, z, th, model)[1]

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import rzeppa_jax as rz
 import rzeppa_jax.allocate as al
 from rzeppa_jax.cli import main
 
@@ -237,6 +238,29 @@ def test_iso_classes_and_costs():
         al.CostModel("linear", 0.5, 1.0)
     with pytest.raises(ValueError, match="b = 0"):
         al.CostModel("reciprocal", 0.5, 0.0)
+
+
+def test_clearance_model_caps_the_groove_radius_bounds_by_its_play():
+    """The clearance model's radial play (0.02 mm) bounds the sum of the two groove-radius
+    tolerances (``groove_radius_limit``: a shallow groove past the play is an interference
+    fit, docs/guides/clearance.md): 0.01 mm each when both are allocated, 0.02 mm for one
+    alone; the other bounds and the paper's springs (ISO class m, 0.3 mm) are untouched; a
+    lower bound at the cap is refused with the reason."""
+    from rzeppa_jax.allocate.driver import _radius_bounds
+    from rzeppa_jax.contact import ClearanceContact
+
+    clearance = rz.JointParams(contact=ClearanceContact())
+    both, note = _radius_bounds(al.AllocationProblem(), clearance)
+    assert both.upper["inner_groove_radius"] == pytest.approx(0.01, rel=1e-12)
+    assert both.upper["outer_groove_radius"] == pytest.approx(0.01, rel=1e-12)
+    assert both.upper["cage_flatness"] == al.AllocationProblem().upper["cage_flatness"]
+    assert "0.02 mm" in note
+    one, _ = _radius_bounds(al.AllocationProblem(fields=("inner_groove_radius",)), clearance)
+    assert one.upper["inner_groove_radius"] == pytest.approx(0.02, rel=1e-12)
+    paper, none = _radius_bounds(al.AllocationProblem(), rz.JointParams())
+    assert none is None and paper.upper["inner_groove_radius"] == 0.3
+    with pytest.raises(ValueError, match="lower bound of inner_groove_radius_mm = 0.01 mm"):
+        _radius_bounds(al.AllocationProblem(lower={"inner_groove_radius": 0.01}), clearance)
 
 
 @pytest.mark.parametrize("kw, match", [

@@ -29,7 +29,9 @@ ISO_2768 = {
 # Default upper bounds: ISO class v, except the groove radii: 0.3 mm (class m), because the
 # zero-clearance springs turn a radius error into an interference preload (89 kN at 0.3 mm)
 # and beyond ~0.4 mm some equilibria fail (measured: 1 of 16 samples at inner 0.43 / outer
-# 0.34 mm); the clearance model (a later issue) lifts this limit.
+# 0.34 mm).  The clearance model sets a far lower one of its own, its radial play (a shallow
+# groove past it is an interference fit there too; ``groove_radius_limit``, applied by the
+# allocation's driver).
 MODEL_UPPER = {"inner_groove_radius": 0.3, "outer_groove_radius": 0.3}
 PROCESS_LIMIT = {"cage_flatness": 0.005, "inner_groove_radius": 0.005,
                  "outer_groove_radius": 0.005, "inner_groove_inclination": 0.01,

@@ -18,7 +18,7 @@ from ..params import JointParams
 from ..progress import Log, bar_line
 from ..progress import bar as progress_bar
 from ..quasistatic import QuasiStaticSettings
-from ..units import DEG
+from ..units import DEG, MM
 from .costs import ISO_2768, baseline_tolerances, iso_class
 from .optimiser import OptimiserSettings, minimise
 from .verify import (
@@ -95,7 +95,33 @@ def _checked_inputs(problem, params, settings):
         if not b * DEG < 2 * float(params.groove_inclination):
             raise ValueError(f"beta = {b:g} deg; allowed: below 2 gamma = "
                              f"{2 * float(params.groove_inclination) / DEG:g} deg")
-    return params, settings
+    problem, note = _radius_bounds(problem, params)
+    return problem, params, settings, note
+
+
+def _radius_bounds(problem, params):
+    """The groove-radius upper bounds capped where the contact model sets a limit on their
+    sum (``groove_radius_limit``: the clearance model's radial play), shared equally by the
+    allocated radius types; returns the problem and a line saying so (or None)."""
+    limit = params.contact.groove_radius_limit()
+    radii = [f for f in problem.fields if f.endswith("_groove_radius")]
+    if limit is None or not radii:
+        return problem, None
+    cap = limit / MM / len(radii)
+    over = [f for f in radii if problem.upper[f] > cap]
+    if not over:
+        return problem, None
+    for f in over:
+        if problem.lower[f] >= cap:
+            raise ValueError(
+                f"lower bound of {FIELD_KEY[f]} = {problem.lower[f]:g} mm; allowed: below "
+                f"{cap:g} mm, the {params.contact.name} model's limit on the groove radius "
+                "tolerances (beyond it a shallow groove is an interference fit)")
+    upper = dict(problem.upper, **{f: cap for f in over})
+    return dataclasses.replace(problem, upper=upper), (
+        f"  upper bound of {', '.join(FIELD_KEY[f] for f in over)}: {cap:g} mm (the "
+        f"{params.contact.name} model: the radius tolerances together within the radial play "
+        f"{limit / MM:g} mm, past which a shallow groove is an interference fit)")
 
 
 def _store(checkpoint_dir, resume, problem, optimiser, params, settings, verify,
@@ -246,9 +272,11 @@ def allocate(problem: AllocationProblem, params: JointParams | None = None, sett
     Raises InfeasibleTarget (with the tightest achievable value) when the target cannot be
     met with every tolerance at its lower bound.
     """
-    params, settings = _checked_inputs(problem, params, settings)
+    problem, params, settings, note = _checked_inputs(problem, params, settings)
     t_start = time.perf_counter()
     log = Log(progress)
+    if note:
+        log(note)
     posed = _Posed.of(problem)
     xi = _standard_samples(problem.n_samples, problem.seed, problem.distribution)
     store = _store(checkpoint_dir, resume, problem, optimiser, params, settings, verify,

@@ -139,6 +139,12 @@ class AbstractContactModel(eqx.Module):
         a model with no contact geometry of its own."""
         return None
 
+    def groove_radius_limit(self) -> float | None:
+        """The largest sum of the inner and outer groove-radius tolerances [m] that no joint
+        of a population turns into an interference fit (None: the model sets none; the
+        allocation's bounds then hold alone)."""
+        return None
+
     def describe(self) -> dict:
         """The model's parameters in engineering units (for reports)."""
         return {}

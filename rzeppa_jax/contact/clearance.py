@@ -103,18 +103,14 @@ def kinematic_reference(model, theta):
     dc = tg * du[:, None] / p.groove_radius
     ddc = (tg * ddu[:, None] - pt * (du**2)[:, None]) / p.groove_radius  # P'' = -P on a circle
     pad = jnp.zeros(3)
-    return (
-        jnp.concatenate([pad, c.reshape(-1)]),
-        jnp.concatenate([pad, dc.reshape(-1)]),
-        jnp.concatenate([pad, ddc.reshape(-1)]),
-    )
+    return tuple(jnp.concatenate([pad, x.reshape(-1)]) for x in (c, dc, ddc))
 
 
 def residual_weights(p):
     i_d = p.cage_diametral_inertia
     return jnp.concatenate(
-        [jnp.stack([p.outer_inertia, i_d, i_d]), jnp.full(3 * N_BALLS, p.ball_mass * p.groove_radius**2)]
-    )
+        [jnp.stack([p.outer_inertia, i_d, i_d]),
+         jnp.full(3 * N_BALLS, p.ball_mass * p.groove_radius**2)])
 
 
 def nominal_twist(p):
@@ -153,13 +149,11 @@ def seat_guess(model, theta, twist):
 # alone (2e-6 N m per unit) by ~1e-4 units; 1e-4 units (4.5e-12 m) is far below anything
 # physical, and the last Newton step still leaves the residual at round-off.
 NEWTON_ATOL = 1e-4
-# The batched engine's longest Newton step [state units]: 1e3 units is 45 um of ball travel
-# (over twice the default radial play) or 1 mrad of twist or tilt, far beyond any step from
-# the continuation's predictor to its root (its error is O(dtheta^2)), and far below the
-# steps a near-singular linearisation gives: a ball floating in its play is held by the
-# regularising springs alone (1e3 N/m), and with every ball loose the twist too, so that
-# G / k threw a lane 1.5e7 units (15 rad) to a false root (measured, 15 deg, paper's
-# tolerances).  A capped step only takes more passes.
+# The batched engine's longest Newton step [state units]: 45 um of ball travel (twice the
+# default play) or 1 mrad of twist, far beyond the continuation predictor's O(dtheta^2)
+# error, far below the step G / k of a ball floating in its play on the 1e3 N/m regularising
+# springs, which threw a lane 15 rad to a false root (measured).  A capped step only takes
+# more passes.
 MAX_NEWTON_STEP = 1e3
 
 
@@ -398,11 +392,9 @@ class ClearanceContact(AbstractContactModel):
     regularising_stiffness: float = 1e3
     name = "clearance"
     # soft across the contact normals (NEWTON_ATOL); seated balls need a looser trust region
-    # and 4x its steps (40-70 measured at 15 deg, against 10-25 for the paper's springs); a
-    # contact that opens or closes between two angles (lift-off) can throw plain Newton off,
-    # so the per-joint engine's continuation runs the trust region from its predictor too
-    # (2-5 steps more); the batched engine starts by that trust region and continues by
-    # Newton with steps capped at MAX_NEWTON_STEP
+    # and 4x its steps (40-70 at 15 deg, against 10-25 for the springs); lift-off between two
+    # angles can throw plain Newton off: the per-joint engine runs the trust region from each
+    # predictor (2-5 steps more), the batched one starts by it, then caps Newton's steps
     hints = SolverHints(newton_atol=NEWTON_ATOL, trust_region_atol=1e-2, trust_region_steps=4,
                         continuation_trust_region=True, trust_region_start=True,
                         max_newton_step=MAX_NEWTON_STEP)
@@ -491,6 +483,12 @@ class ClearanceContact(AbstractContactModel):
             "cage_window": window.max(axis=0),
         }
         return {k: coeff[k] * np.cbrt(force[k]) for k in coeff}
+
+    def groove_radius_limit(self) -> float:
+        # a shallower groove (inner +e, outer -e) closes both lines of action by e cos(alpha)
+        # against their play radial_clearance cos(alpha): past it a preload (docs/guides/
+        # clearance.md, "The play sets the groove radius tolerance"); deeper, the ball is loose
+        return self.radial_clearance
 
     def describe(self) -> dict:
         return {"radial_clearance_mm": float(self.radial_clearance) / MM,
