@@ -240,7 +240,6 @@ def chunk_threads(params, settings, devices=None) -> int:
     n_devices = len(jax.devices() if devices is None else devices)
     if (not isinstance(settings, QuasiStaticSettings) or n_devices > 1
             or jax.process_count() > 1
-            or not settings.batched_engine(params)  # reads .contact.hints only
-            or params.contact.hints.trust_region_start):  # optimistix's LAPACK solves
+            or not settings.batched_engine(params)):  # reads .contact.hints only
         return 1
     return max(1, len(os.sched_getaffinity(0)))

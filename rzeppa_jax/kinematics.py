@@ -99,11 +99,20 @@ def cage_mass_bias(model: Model, c, cd):
     return i_d * jac.T @ jac, i_d * jac.T @ m_ddot
 
 
+def solve2(a, rhs):
+    """a^-1 rhs for a 2 x 2 matrix, in closed form: cheaper than a LAPACK call per lane, and
+    no LAPACK kernel in the program (jaxlib 0.10.2's deadlock two at a time, which would keep
+    a Monte Carlo's chunks from running side by side: ``distributed.chunk_threads``)."""
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    inv = jnp.stack([jnp.stack([a[1, 1], -a[0, 1]]), jnp.stack([-a[1, 0], a[0, 0]])]) / det
+    return inv @ rhs
+
+
 def cage_accelerations(model: Model, q, qd, gen):
     """Cage tilt accelerations from its generalised forces (zero for a bisector-held cage)."""
     if model.params.cage_support is CageSupport.FREE:
         m_c, b_c = cage_mass_bias(model, q[CAGE], qd[CAGE])
-        return jnp.linalg.solve(m_c, gen[CAGE] - b_c)
+        return solve2(m_c, gen[CAGE] - b_c)
     return jnp.zeros(2)
 
 

@@ -10,10 +10,35 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import lineax as lx
 
 from .kinematics import TWIST, Model
-from .qs_batched import value_and_jacobian
+from .qs_batched import pivoted_solve, value_and_jacobian
 from .state import STATE_SCALE
+
+
+class WrittenOutLU(lx.AbstractLinearSolver):
+    """lineax's LU with ``qs_batched.pivoted_solve``'s written-out elimination instead of
+    LAPACK's (whose kernels deadlock two at a time in jaxlib 0.10.2), for optimistix's solvers
+    in a program whose chunks run side by side (``qs_batched.trust_region_starts``).  Square,
+    nonsingular matrices of one array in and out (the quasi-static Jacobian)."""
+
+    def init(self, operator, options):
+        del options
+        return operator.as_matrix()
+
+    def compute(self, state, vector, options):
+        del options
+        return pivoted_solve(state, vector), lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        return state.T, options
+
+    def conj(self, state, options):
+        return state.conj(), options
+
+    def assume_full_rank(self):
+        return True
 
 
 def pivoted_factor(a):

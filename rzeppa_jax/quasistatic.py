@@ -306,11 +306,12 @@ def _solve(model: Model, theta, guess, settings: QuasiStaticSettings, solver, ma
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
-def _trust_region(model: Model):
+def _trust_region(model: Model, linear_solver=lx.AutoLinearSolver(well_posed=None)):
     # globalisation only: loose tolerances, then Newton polishes (near the root a trust region
     # at round-off level may cycle on rejected steps instead of terminating); a contact model
     # with soft directions asks for a looser step test still (its SolverHints)
-    return optx.Dogleg(rtol=1e-6, atol=model.contact.hints.trust_region_atol)
+    return optx.Dogleg(rtol=1e-6, atol=model.contact.hints.trust_region_atol,
+                       linear_solver=linear_solver)
 
 
 def _newton_atol(settings, model: Model):
@@ -319,25 +320,28 @@ def _newton_atol(settings, model: Model):
     return settings.atol if floor is None else jnp.maximum(settings.atol, floor)
 
 
-def _newton(settings, model: Model):
+def _newton(settings, model: Model, linear_solver=lx.LU()):
     # LU on the materialised 15 x 15 Jacobian: optimistix's default linear solver for the
     # function operator gave wild steps here (cond(G_z) ~ 1e2, yet 1e7-urad iterates)
     return optx.Newton(rtol=settings.rtol, atol=_newton_atol(settings, model),
-                       linear_solver=lx.LU())
+                       linear_solver=linear_solver)
 
 
-def _solve_one(model: Model, theta, settings: QuasiStaticSettings):
+def _solve_one(model: Model, theta, settings: QuasiStaticSettings, linear_solver=None):
     """From the ideal kinematic configuration: trust region (robust where Hertz stiffness
-    vanishes at zero deflection) to 1e-6 relative, then Newton to full precision."""
+    vanishes at zero deflection) to 1e-6 relative, then Newton to full precision; both with
+    ``linear_solver`` if given (else optimistix's LU, LAPACK's)."""
+    tr, newton = ((_trust_region(model), _newton(settings, model)) if linear_solver is None
+                  else (_trust_region(model, linear_solver),
+                        _newton(settings, model, linear_solver)))
     # a model may need more trust-region steps (SolverHints: the clearance model's balls start
     # seated in their play, held across their contact normals by the conformity alone)
     steps = settings.max_steps * model.contact.hints.trust_region_steps
-    z, _, n1 = _solve(model, theta, start_guess(model, theta), settings,
-                      _trust_region(model), steps)
+    z, _, n1 = _solve(model, theta, start_guess(model, theta), settings, tr, steps)
     # the trust region only has to bring Newton into its basin: the result is Newton's (a
     # trust region that stalls short of its own step test but leaves Newton converging has
     # found the root)
-    z, r2, n2 = _solve(model, theta, z, settings, _newton(settings, model))
+    z, r2, n2 = _solve(model, theta, z, settings, newton)
     return z, r2, n1 + n2
 
 

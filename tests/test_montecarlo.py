@@ -65,23 +65,61 @@ def test_chunks_run_side_by_side_give_the_one_at_a_time_numbers(spec, params, mc
     (``chunk_threads``: its program has no LAPACK call, whose kernels deadlock two at a time
     in jaxlib 0.10.2), and the run's numbers are the same, in the same order, as chunks run
     one at a time: exactly, each chunk is the same program on the same inputs.  Paths whose
-    programs call LAPACK (the dynamic path, the per-joint engine, the clearance model's) run
-    one chunk at a time."""
+    programs call LAPACK (the dynamic path, the per-joint engine) run one chunk at a time;
+    the batched engine's programs hold no LAPACK call on either contact model (next test)."""
     from rzeppa_jax.contact import ClearanceContact
 
     cores = len(os.sched_getaffinity(0))
     assert mc.chunk_threads(params, rz.QuasiStaticSettings()) == cores
+    assert mc.chunk_threads(rz.JointParams(contact=ClearanceContact()),
+                            rz.QuasiStaticSettings()) == cores
     assert mc_reference.ok.all()
     for p, st in ((params, rz.SolverSettings()),
                   (params, rz.QuasiStaticSettings(engine="per-joint")),
-                  (params, rz.QuasiStaticSettings(robust=True)),
-                  (rz.JointParams(contact=ClearanceContact()), rz.QuasiStaticSettings())):
+                  (params, rz.QuasiStaticSettings(robust=True))):
         assert mc.chunk_threads(p, st) == 1
     monkeypatch.setattr(mc, "chunk_threads", lambda *a, **k: 1)
     serial = mc.monte_carlo(spec, 8, SEED, BETA, params, chunk_size=CHUNK)
     for name in mc.METRICS:
         np.testing.assert_array_equal(serial.samples[name], mc_reference.samples[name])
     np.testing.assert_array_equal(serial.xi, mc_reference.xi)
+
+
+def test_clearance_chunk_programs_hold_no_lapack_call():
+    """What lets ``chunk_threads`` run the clearance model's chunks side by side: neither the
+    batched engine's Monte Carlo chunk program nor the allocation's value and gradient
+    ("tangent") holds a LAPACK kernel (jaxlib 0.10.2's deadlock two at a time,
+    experiments/lapack_deadlock.py): the trust-region start solves by ``qs_roots.WrittenOutLU``
+    and the cage's 2 x 2 by ``kinematics.solve2`` (before them: getrf and trsm, measured).
+    Lowered only (StableHLO text, where every LAPACK kernel is a custom call named lapack_*;
+    a jnp.linalg.solve shows that the pattern sees one)."""
+    import re
+
+    from rzeppa_jax import allocate as al
+    from rzeppa_jax.allocate.problem import _batch_value_and_grad
+    from rzeppa_jax.contact import ClearanceContact
+    from rzeppa_jax.kinematics import make_model
+
+    def lapack(lowered):
+        return set(re.findall(r"lapack_\w+", lowered.as_text()))
+
+    assert lapack(jax.jit(jax.numpy.linalg.solve).lower(np.eye(3), np.ones(3)))
+    params = rz.JointParams(contact=ClearanceContact())
+    settings = rz.QuasiStaticSettings()
+    spec = mc.ToleranceSpec.paper()
+    xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(0), i)))(
+        jax.numpy.arange(2))
+
+    def run(x):
+        models = jax.vmap(lambda e: make_model(params, spec.scale(e), 15 * rz.DEG))(x)
+        return settings.irregularity_batch(models)
+
+    assert lapack(jax.jit(run).lower(xi)) == set()
+    assert lapack(_batch_value_and_grad.lower(params, 15 * rz.DEG, settings, np.zeros((2, 30)),
+                                              al.metric_weights("peak_to_peak"))) == set()
+    assert mc.chunk_threads(params, settings) == len(os.sched_getaffinity(0))
+    assert al.SampleEvaluator(params, settings, "peak_to_peak").threads == mc.chunk_threads(
+        params, settings)
 
 
 @pytest.mark.slow  # stage 2: a second process compiles the batch for two devices (~2 min cold)

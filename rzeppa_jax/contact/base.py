@@ -29,7 +29,7 @@ class SolverHints(eqx.Module):
         (for contacts that open and close between two angles), not only from the start.
     trust_region_start: the batched quasi-static engine starts each chain by the per-joint
         engine's trust region (``qs_batched.trust_region_starts``) instead of its own damped
-        search; its program then holds LAPACK's solves, so its chunks run one at a time.
+        search (its linear solves written out, ``qs_roots.WrittenOutLU``: no LAPACK).
     max_newton_step: the longest step the batched quasi-static engine's Newton passes take, in
         state units in any coordinate (``qs_batched``; None: no limit), for a model where a
         linearisation can be nearly singular (a ball floating in its play).

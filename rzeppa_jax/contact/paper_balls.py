@@ -37,7 +37,7 @@ import jax.numpy as jnp
 
 from ..geometry import E_Z, grooves, pitch_frames
 from ..hertz import RATE_EPS, hertz_energy_scalar, hertz_energy_vec, length_rate
-from ..kinematics import CAGE, TWIST
+from ..kinematics import CAGE, TWIST, solve2
 
 # the paper's coordinates of the half-balls (``paper``'s layout: q[3:9] inner, q[9:15] outer)
 U_IN = slice(3, 9)
@@ -193,13 +193,6 @@ def _ball_terms(y, b, lane, model, inertial):
     return gen, inertia
 
 
-def _solve2(a, rhs):
-    """a^-1 rhs for a 2 x 2 matrix, in closed form (a LAPACK call per lane costs more)."""
-    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
-    inv = jnp.stack([jnp.stack([a[1, 1], -a[0, 1]]), jnp.stack([-a[1, 0], a[0, 0]])]) / det
-    return inv @ rhs
-
-
 def _cage_mass(model, ry_half, tilt):
     """The cage tilt's mass matrix I_d J^T J, J = dm/d tilt (``kinematics.cage_mass_bias``;
     its velocity term vanishes with the tilt at rest)."""
@@ -245,7 +238,7 @@ def value_and_jacobian(z, theta, model, data, scale, inertial=True):
         tdd = (f_t - jnp.sum(m_tu * f_u / m_uu)) / (m_tt - jnp.sum(m_tu**2 / m_uu))
         udd_out = (f_u - m_tu * tdd) / m_uu
         m_c = _cage_mass(model, lane["ry_half"], qk[CAGE] + dq[CAGE])
-        cdd = _solve2(m_c, gen[CAGE])
+        cdd = solve2(m_c, gen[CAGE])
         qdd = jnp.concatenate([tdd[None], cdd, udd_in, udd_out])
         # the velocity terms and the mass matrix times q_dd, differentiated: b_in and b_u on
         # the ball's own rows, b_t, m_tt and m_tu on the twist row, m_tu on the u_out row
@@ -279,6 +272,6 @@ def value_and_jacobian(z, theta, model, data, scale, inertial=True):
     a_tdd = ((h_t - jnp.sum((m_tu / m_uu)[:, None] * h_out, axis=0))
              / (m_tt - jnp.sum(m_tu**2 / m_uu)))
     a_out = (h_out - m_tu[:, None] * a_tdd) / m_uu[:, None]
-    a = jnp.concatenate([a_tdd[None], _solve2(m_c, h_c),
+    a = jnp.concatenate([a_tdd[None], solve2(m_c, h_c),
                          h_in / m_in[:, None], a_out])
     return g, weights[:, None] * a * scale
