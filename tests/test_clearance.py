@@ -344,10 +344,16 @@ def test_dynamic_matches_quasistatic_under_lift_off(running):
 @pytest.mark.slow  # stage 2: the allocation's program on the clearance model (its own compile)
 def test_implicit_gradient_matches_finite_differences():
     """d(RMS irregularity)/d(cage flatness) of the clearance model, by implicit
-    differentiation as the allocation computes it (``SampleEvaluator``: each joint's sweep,
-    then the gradient at its roots), at the ideal joint (15 deg, every contact in one state
-    over the whole revolution), against central differences of the same program's values
-    combined by Richardson extrapolation from h = 2e-9 and 1e-9 m.  Plain central differences
+    differentiation as the allocation computes it (``SampleEvaluator``: the batched engine's
+    sweep, then the gradient at its roots), at the ideal joint (15 deg, every contact in one
+    state over the whole revolution), against central differences of the per-joint engine's
+    values combined by Richardson extrapolation from h = 2e-9 and 1e-9 m.  The per-joint
+    engine's Newton ends one step past its step test (roots to round-off); the batched
+    engine's contraction test stops within ~1e-5 units of the root, noise that h = 1e-9 m (a
+    change of the state of ~0.02 units) turns into ~5e-4 of a difference (measured with the
+    batched engine's values: 1.3e-5 and 5.9e-5 of the largest entry after the extrapolation,
+    past the 2e-5 allowed), while the gradient at such a root moves by ~1e-7 (root error over
+    the path's 1e2 units).  Plain central differences
     converge as h^2 here (measured on a variant of the contact law faded in over 100 nm, since
     reverted: 1.3e-4 at 1e-9, 5.1e-4 at 2e-9 of the largest component, ~1e-6 after the
     extrapolation); allowed 2e-5.  And under the paper's flatness error, where balls lift off
@@ -357,6 +363,7 @@ def test_implicit_gradient_matches_finite_differences():
 
     p = rz.JointParams(contact=ClearanceContact())
     ev = al.SampleEvaluator(p, rz.QuasiStaticSettings(), "rms")
+    values = al.SampleEvaluator(p, rz.QuasiStaticSettings(engine="per-joint"), "rms")
 
     def check(x0, h, entries=range(6)):
         """gradient w.r.t. the flatness ``entries``, and Richardson-combined central
@@ -369,8 +376,9 @@ def test_implicit_gradient_matches_finite_differences():
                     x = x0.copy()
                     x[i] += sign * step  # cage_flatness: the first six entries
                     rows.append(x)
-        y, g, ok = ev.at_errors(np.stack(rows), 15 * rz.DEG)
-        assert ok.all()
+        _, g, ok = ev.at_errors(np.stack(rows[:1]), 15 * rz.DEG)
+        y, _, ok_fd = values.at_errors(np.stack(rows), 15 * rz.DEG)
+        assert ok.all() and ok_fd.all()
         f = y[1:].reshape(2, 2, len(entries))
         central = (f[:, 0] - f[:, 1]) / (2 * np.array([h, h / 2]))[:, None]
         return g[0, entries], (4 * central[1] - central[0]) / 3
