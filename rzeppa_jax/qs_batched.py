@@ -395,14 +395,12 @@ def sweep(models: Model, settings, atol, roots: bool = False, path: bool = False
 
 def trust_region_starts(models: Model, settings, theta0):
     """(z, z', converged) (joints, chains, ...) at each chain's first angle ``theta0`` by the
-    per-joint engine's search (``quasistatic._solve_one``: trust region, then Newton), forward
+    per-joint engine's search (``settings._start_root``: trust region, then Newton), forward
     only, where the contact model asks (``SolverHints.trust_region_start``): from balls in
     their play the damped search's Marquardt scaling (diag J^T J, 1e-10 in a ball's soft
     directions) stalls, passing the step test at |G| = 5e-4 to 0.5 N m (clearance model)."""
-    from .qs_roots import WrittenOutLU  # both import this module
-    from .quasistatic import _solve_one
     def one(model, th):
-        z, result, _ = _solve_one(model, th, settings, WrittenOutLU())  # no LAPACK
+        z, result, _ = settings._start_root(model, th)  # no LAPACK
         jac = value_and_jacobian(settings._residual, z, th, model)[1]
         v = -pivoted_solve(jac[:, :-1], jac[:, -1])
         good = (result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(v))

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from .kinematics import TWIST, Model
-from .qs_batched import _angle_order, _continue, angles
+from .qs_batched import _angle_order, _continue, angles, trust_region_starts
 from .state import STATE_SCALE, start_guess
 
 
@@ -82,10 +82,17 @@ def sweep_extrema(models: Model, settings, atol):
     dtheta = 2.0 * math.pi / n
     grid = angles(settings)
     grid = jnp.concatenate([grid, grid[:, -1:] + dtheta], axis=1)  # the next chain's first
-    start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
-        models, grid[:, 0])
+    # the sweep's own start (``qs_batched.sweep``): the damped search from the contact
+    # model's guess, or where it asks, the trust region's roots (phase 0 then confirms them)
+    tr_start = models.contact.hints.trust_region_start
+    if tr_start:
+        start, v_start, started = trust_region_starts(models, settings, grid[:, 0])
+    else:
+        start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
+            models, grid[:, 0])
+        v_start, started = jnp.zeros_like(start), jnp.ones(start.shape[:2], bool)
     joints = start.shape[0]
-    sweep_in = (jnp.broadcast_to(grid, (joints,) + grid.shape), start, jnp.zeros_like(start),
+    sweep_in = (jnp.broadcast_to(grid, (joints,) + grid.shape), start, v_start,
                 jnp.ones((joints, c), bool))
     pick = lambda p, a, b: jax.tree.map(lambda x, y: jnp.where(p == 0, x, y), a, b)  # noqa: E731
 
@@ -94,7 +101,7 @@ def sweep_extrema(models: Model, settings, atol):
                                      _regions(*carry, c, steps, settings.refine_margin))
         _, (rr, passes, zz, vv, ok) = _continue(
             models, settings, atol, theta, jnp.where(p == 0, dtheta, dtheta / steps), z0, v0,
-            start=p == 0, path=True, active=active)
+            start=(p == 0) & (not tr_start), path=True, active=active)
         carry = pick(p, tuple(_angle_order(x[:-1]) for x in (rr, zz, vv)), carry)
         done = jnp.where(p == 0, jnp.all(ok[steps - 1], axis=-1), jnp.all(ok[-1], axis=-1))
         return carry, (rr, ok & active, passes, done)
@@ -108,4 +115,4 @@ def sweep_extrema(models: Model, settings, atol):
                      jnp.max(jnp.where(held & is_hi, fine, -jnp.inf), axis=(0, 2)))
     lo = jnp.minimum(jnp.min(r, axis=1),
                      jnp.min(jnp.where(held & ~is_hi, fine, jnp.inf), axis=(0, 2)))
-    return r, ok[0], hi, lo, ok[1], passes
+    return r, ok[0] & jnp.all(started, axis=-1), hi, lo, ok[1], passes

@@ -218,6 +218,11 @@ class QuasiStaticSettings(AbstractSolutionPath):
             jac = jac.at[CAGE].set(jnp.eye(z.shape[-1])[CAGE])
         return g, jac
 
+    def _start_root(self, model: Model, theta):
+        """``_solve_one`` with its linear solves written out (no LAPACK): the batched
+        engine's chain starts where the contact model asks (``qs_batched``)."""
+        return _solve_one(model, theta, self, qs_roots.WrittenOutLU())
+
     def batched_engine(self, models: Model) -> bool:
         """Whether ``irregularity_batch`` takes the batched engine for these models (static)."""
         return self.engine == "batched" and not self.robust

@@ -8,6 +8,7 @@ Quasi-static solutions (one program for the statics, one with the inertial loads
 dynamic-versus-quasi-static and gradient checks are slow (see docs/guides/clearance.md).
 """
 
+import dataclasses
 import json
 
 import jax
@@ -133,7 +134,7 @@ def test_batched_engine_finds_the_per_joint_roots(statics):
     (measured 3e-9 on 64 joints of the paper's tolerances, inertial loads on).  Without the
     cap a loose ball's step (G over the 1e3 N/m of its regularising springs) threw a lane to
     a false root 15 rad away; without the trust-region start the damped search stopped at
-    |G| = 0.5 N m."""
+    |G| = 0.5 N m.  The same for the refined extrema's sweep (below)."""
     c = ClearanceContact()
     params = rz.JointParams(contact=c)
     cases = ("ideal", "flatness", "population_1", "population_2")
@@ -143,10 +144,24 @@ def test_batched_engine_finds_the_per_joint_roots(statics):
     r, ok = jax.jit(STATICS.irregularity_batch)(models)
     assert np.all(np.asarray(ok))
     refs = [np.asarray(statics(c, k, 15.0).irregularity) for k in cases]
+    # and the refined extrema's sweep (``qs_extrema``, the allocation's check), which starts
+    # its chains itself: with the damped start it read 212 % for a joint of 0.035 % (measured)
+    refined = dataclasses.replace(STATICS, refine=True)
+    r_x, ok_x, hi, lo = jax.jit(refined.extremes_batch)(models)
+    assert np.all(np.asarray(ok_x))
     for i, case in enumerate(cases):
         scale = np.ptp(refs[max(i, 1)])  # the ideal joint's is round-off: the flatness case's
-        np.testing.assert_allclose(np.asarray(r[i]), refs[i], rtol=0, atol=1e-6 * scale,
-                                   err_msg=case)
+        for got in (r, r_x):
+            np.testing.assert_allclose(np.asarray(got[i]), refs[i], rtol=0, atol=1e-6 * scale,
+                                       err_msg=case)
+    # the flatness case's refined extrema are those of the per-joint sweep at the refinement's
+    # 8 steps an interval (256 angles) where its extrema lie in a refined interval (they do:
+    # within refine_margin of the sampled extreme), to the same 1e-6 (Newton's tolerance)
+    dense = np.asarray(rz.quasistatic(params, ERRORS["flatness"](), 15.0 * rz.DEG,
+                                      dataclasses.replace(STATICS, samples_per_revolution=256)
+                                      ).irregularity)
+    np.testing.assert_allclose([float(hi[1]), float(lo[1])], [dense.max(), dense.min()],
+                               rtol=0, atol=1e-6 * np.ptp(refs[1]))
 
 
 @pytest.mark.slow  # stage 2: the running clearance sweep's program (~3.5 min cold)
