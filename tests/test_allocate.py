@@ -199,6 +199,11 @@ def test_correction_factor_tightens_loosens_and_stops():
     assert correction_factor(recs, T, 0.05)[1] == "the upper end is above the target"
     f, why = correction_factor(_round(0.09, np.inf), T, 0.05)
     assert f == 0.8 and "infinite" in why
+    # a few joints far above the rest hold the upper rank (measured on the clearance model:
+    # P99 0.111 %, upper end 3.197 %): the upper end is aimed at half the target, a factor
+    # in (0, 1), where the cap alone gave a negative aim (and a math domain error)
+    f, _ = correction_factor(_round(0.111, 3.197), T, 0.05)
+    assert abs(f - 0.5 * 0.1 / 3.197) < 1e-12
     # pooled: the aim comes from the estimate of every round's joints scaled to the current
     # tolerances, with the round's own width (upper / estimate = 1.02 here)
     f, _ = correction_factor(_round(0.1, 0.102), T, 0.05, pooled={15.0: 0.00098})

@@ -102,8 +102,10 @@ def correction_factor(records, target: float, slack: float,
         return 0.8, "the upper end is infinite (failed joints reach into the interval)"
     width = upper / value if value > 0 else 1.0  # the interval's upper end over the estimate
     # halfway between an upper end at the target and a percentile at 1 - slack of it, and
-    # at most as far under the target as the upper end is over the estimate's half of it
-    aim = min(0.5 * (1.0 + (1.0 - slack) * width), 1.0 - 0.5 * (width - 1.0))
+    # at most as far under the target as the upper end is over the estimate's half of it;
+    # where a few joints far above the rest hold the interval's upper rank (upper over the
+    # estimate past 2: that cap would fall under a half, then under zero), half the target
+    aim = max(min(0.5 * (1.0 + (1.0 - slack) * width), 1.0 - 0.5 * (width - 1.0)), 0.5)
     if upper > target:
         why = "the upper end is above the target"
     elif value < (1 - slack) * target and (1 - slack) * width < 1.0:
