@@ -108,11 +108,12 @@ def solve2(a, rhs):
     return inv @ rhs
 
 
-def cage_accelerations(model: Model, q, qd, gen):
-    """Cage tilt accelerations from its generalised forces (zero for a bisector-held cage)."""
+def cage_accelerations(model: Model, q, qd, gen, solve=jnp.linalg.solve):
+    """Cage tilt accelerations from its generalised forces (zero for a bisector-held cage);
+    ``solve``: the 2 x 2 solve (``solve2`` keeps LAPACK out of a program)."""
     if model.params.cage_support is CageSupport.FREE:
         m_c, b_c = cage_mass_bias(model, q[CAGE], qd[CAGE])
-        return solve2(m_c, gen[CAGE] - b_c)
+        return solve(m_c, gen[CAGE] - b_c)
     return jnp.zeros(2)
 
 

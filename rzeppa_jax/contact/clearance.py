@@ -52,6 +52,7 @@ from ..kinematics import (
     cage_accelerations,
     cartesian_forces,
     potential_forces,
+    solve2,
     velocities,
 )
 from ..observables import Observables, RingLoads, assemble
@@ -320,7 +321,7 @@ def accelerations(model, q, qd, gen):
     f = gen[BALLS].reshape(N_BALLS, 3) / (p.ball_mass * r**2)
     qbdd = f - 2.0 * omega * zx(qbd) - omega**2 * zx(zx(qb))
     tdd = gen[0] / p.outer_inertia
-    cdd = cage_accelerations(model, q, qd, gen)
+    cdd = cage_accelerations(model, q, qd, gen, solve=solve2)  # no LAPACK in its programs
     return jnp.concatenate([tdd[None], cdd, qbdd.reshape(-1)])
 
 
