@@ -375,22 +375,24 @@ def sweep(models: Model, settings, atol, roots: bool = False, path: bool = False
     ``path`` (and not ``roots``), the roots z and the path rates z' (joints, n, 15) each, in
     angle order (``qs_extrema``)."""
     theta = angles(settings)
-    dtheta = 2.0 * math.pi / theta.size
-    if models.contact.hints.trust_region_start:
-        z, v, started = trust_region_starts(models, settings, theta[:, 0])
-        ok, out = _continue(models, settings, atol, theta, dtheta, z, v, start=False,
-                            roots=roots, path=path)
-        ok = ok & started
-    else:
-        start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
-            models, theta[:, 0])
-        ok, out = _continue(models, settings, atol, theta, dtheta, start,
-                            jnp.zeros_like(start), roots=roots, path=path)
+    z, v, started, damped = chain_starts(models, settings, theta[:, 0])
+    ok, out = _continue(models, settings, atol, theta, 2.0 * math.pi / theta.size, z, v,
+                        start=damped, roots=roots, path=path)
     r, its = _angle_order(out[0]), out[1]
-    ok = jnp.all(ok, axis=-1)
+    ok = jnp.all(ok & started, axis=-1)
     if roots or path:
         return r, ok, its, _angle_order(out[2]), _angle_order(out[3])
     return r, ok, its
+
+
+def chain_starts(models: Model, settings, theta0):
+    """Each chain's start at its first angle theta0, for ``_continue``: (z, z', started,
+    damped): the trust region's roots where the contact model asks (``trust_region_starts``;
+    not damped: confirmed), else its guess for the damped search (z' = 0, all started)."""
+    if models.contact.hints.trust_region_start:
+        return (*trust_region_starts(models, settings, theta0), False)
+    z = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(models, theta0)
+    return z, jnp.zeros_like(z), jnp.ones(z.shape[:2], bool), True
 
 
 def trust_region_starts(models: Model, settings, theta0):

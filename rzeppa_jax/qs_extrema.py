@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 
 from .kinematics import TWIST, Model
-from .qs_batched import _angle_order, _continue, angles, trust_region_starts
-from .state import STATE_SCALE, start_guess
+from .qs_batched import _angle_order, _continue, angles, chain_starts
+from .state import STATE_SCALE
 
 
 def _regions(r, z, v, chains: int, steps: int, margin):
@@ -82,15 +82,8 @@ def sweep_extrema(models: Model, settings, atol):
     dtheta = 2.0 * math.pi / n
     grid = angles(settings)
     grid = jnp.concatenate([grid, grid[:, -1:] + dtheta], axis=1)  # the next chain's first
-    # the sweep's own start (``qs_batched.sweep``): the damped search from the contact
-    # model's guess, or where it asks, the trust region's roots (phase 0 then confirms them)
-    tr_start = models.contact.hints.trust_region_start
-    if tr_start:
-        start, v_start, started = trust_region_starts(models, settings, grid[:, 0])
-    else:
-        start = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(
-            models, grid[:, 0])
-        v_start, started = jnp.zeros_like(start), jnp.ones(start.shape[:2], bool)
+    # the sweep's own start (``qs_batched.chain_starts``: phase 0 confirms a trust-region root)
+    start, v_start, started, damped = chain_starts(models, settings, grid[:, 0])
     joints = start.shape[0]
     sweep_in = (jnp.broadcast_to(grid, (joints,) + grid.shape), start, v_start,
                 jnp.ones((joints, c), bool))
@@ -101,7 +94,7 @@ def sweep_extrema(models: Model, settings, atol):
                                      _regions(*carry, c, steps, settings.refine_margin))
         _, (rr, passes, zz, vv, ok) = _continue(
             models, settings, atol, theta, jnp.where(p == 0, dtheta, dtheta / steps), z0, v0,
-            start=(p == 0) & (not tr_start), path=True, active=active)
+            start=(p == 0) & damped, path=True, active=active)
         carry = pick(p, tuple(_angle_order(x[:-1]) for x in (rr, zz, vv)), carry)
         done = jnp.where(p == 0, jnp.all(ok[steps - 1], axis=-1), jnp.all(ok[-1], axis=-1))
         return carry, (rr, ok & active, passes, done)
