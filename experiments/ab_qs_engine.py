@@ -7,7 +7,9 @@ calls alternating: the speed ratio this noisy machine can resolve.
 ``rzeppa_jax/qs_batched.py`` as it was at ``--rev`` (``git show``; run from a clone) is loaded
 into the installed package as a second module, beside the current one, so both sweep the same
 joints with the same residual and settings; only the engine's loops differ (a revision whose
-qs_batched needs other modules than today's cannot be compared this way).  Each call of one
+qs_batched needs other modules than today's cannot be compared this way, nor one from
+2026-12-24 on, whose sweep is in ``qs_sweep``: today's sweep is compared with the revision's
+``qs_batched.sweep``).  Each call of one
 is followed by a call of the other: the shared machine's speed, which moves 1.5-3x within
 minutes, moves both, and the median of the pairwise time ratios is the figure (with its
 quartiles); minima and medians of each are printed too.  Also printed: the largest difference
@@ -34,7 +36,7 @@ import numpy as np
 
 import rzeppa_jax as rz
 from rzeppa_jax import montecarlo as mc
-from rzeppa_jax import qs_batched
+from rzeppa_jax import qs_sweep
 from rzeppa_jax.kinematics import make_model
 from rzeppa_jax.quasistatic import _newton_atol
 
@@ -74,7 +76,10 @@ def main():
     settings = rz.QuasiStaticSettings()
     xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(0), i)))(
         jnp.arange(args.chunk))
-    engines = {args.rev: load_revision(args.rev), "current": qs_batched}
+    engines = {args.rev: load_revision(args.rev), "current": qs_sweep}
+    if not hasattr(engines[args.rev], "sweep"):
+        raise SystemExit(f"--rev {args.rev}: its qs_batched has no sweep (from 2026-12-24 on the "
+                         "sweep is qs_sweep's); give an earlier revision")
     programs = {}
     for name, module in engines.items():
         def run(xi, module=module):

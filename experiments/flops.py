@@ -47,7 +47,7 @@ import numpy as np
 
 import rzeppa_jax as rz
 from rzeppa_jax import montecarlo as mc
-from rzeppa_jax import qs_batched
+from rzeppa_jax import qs_batched, qs_sweep
 from rzeppa_jax.kinematics import make_model
 from rzeppa_jax.quasistatic import _newton_atol
 from rzeppa_jax.state import start_guess
@@ -133,7 +133,7 @@ def main():
 
     def chunk(xi):
         models = jax.vmap(lambda x: make_model(params, spec.scale(x), beta))(xi)
-        r, ok, passes = qs_batched.sweep(models, settings, _newton_atol(settings, models))
+        r, ok, passes = qs_sweep.sweep(models, settings, _newton_atol(settings, models))
         return r, ok, passes
 
     compiled = jax.jit(chunk).lower(xi).compile()

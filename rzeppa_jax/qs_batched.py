@@ -39,10 +39,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 
 from .kinematics import TWIST, Model
-from .state import STATE_SCALE, start_guess
+from .state import STATE_SCALE
 
 # Levenberg-Marquardt damping at the first pass, relative to diag(J^T J) (Marquardt's
 # scaling): a cautious start from the ideal kinematics, Newton's step along the continuation
@@ -361,55 +360,6 @@ def angles(settings):
     """The sweep's input angles, (chains, n / chains): chain c runs over consecutive ones."""
     n, c = settings.samples_per_revolution, settings.chains
     return (2.0 * math.pi / n) * jnp.arange(n).reshape(c, n // c)
-
-
-def sweep(models: Model, settings, atol, roots: bool = False, path: bool = False):
-    """Equilibria at the n angles of one revolution for a batch of joints (``models``: a
-    ``Model`` with a leading batch axis, e.g. ``jax.vmap(make_model)``; ``settings`` the
-    ``QuasiStaticSettings``, whose functions give each pass its G and G_z; ``atol`` Newton's
-    tolerance with the contact model's floor, ``quasistatic._newton_atol``): returns the
-    irregularity (joints, n), whether every angle of each joint converged (joints,) and the
-    Newton passes at each step of the chains (``Passes``: the whole batch's, the two compacted
-    batches', and each lane's own); with ``roots``, also the roots z (joints, n, 15) and
-    [G_z | G_theta] there (joints, n, 15, 16), in angle order, for ``rates_at_roots``; with
-    ``path`` (and not ``roots``), the roots z and the path rates z' (joints, n, 15) each, in
-    angle order (``qs_extrema``)."""
-    theta = angles(settings)
-    z, v, started, damped = chain_starts(models, settings, theta[:, 0])
-    ok, out = _continue(models, settings, atol, theta, 2.0 * math.pi / theta.size, z, v,
-                        start=damped, roots=roots, path=path)
-    r, its = _angle_order(out[0]), out[1]
-    ok = jnp.all(ok & started, axis=-1)
-    if roots or path:
-        return r, ok, its, _angle_order(out[2]), _angle_order(out[3])
-    return r, ok, its
-
-
-def chain_starts(models: Model, settings, theta0):
-    """Each chain's start at its first angle theta0, for ``_continue``: (z, z', started,
-    damped): the trust region's roots where the contact model asks (``trust_region_starts``;
-    not damped: confirmed), else its guess for the damped search (z' = 0, all started)."""
-    if models.contact.hints.trust_region_start:
-        return (*trust_region_starts(models, settings, theta0), False)
-    z = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(models, theta0)
-    return z, jnp.zeros_like(z), jnp.ones(z.shape[:2], bool), True
-
-
-def trust_region_starts(models: Model, settings, theta0):
-    """(z, z', converged) (joints, chains, ...) at each chain's first angle ``theta0`` by the
-    per-joint engine's search (``settings._start_root``: trust region, then Newton), forward
-    only, where the contact model asks (``SolverHints.trust_region_start``): from balls in
-    their play the damped search's Marquardt scaling (diag J^T J, 1e-10 in a ball's soft
-    directions) stalls, passing the step test at |G| = 5e-4 to 0.5 N m (clearance model)."""
-    def one(model, th):
-        z, result, _ = settings._start_root(model, th)  # no LAPACK
-        jac = value_and_jacobian(settings._residual, z, th, model)[1]
-        v = -pivoted_solve(jac[:, :-1], jac[:, -1])
-        good = (result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(v))
-        return z, v, good
-
-    return jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None))(
-        jax.lax.stop_gradient(models), theta0)
 
 
 def _continue(models: Model, settings, atol, theta, dtheta, z, v, start=True,

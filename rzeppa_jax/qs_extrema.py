@@ -14,8 +14,9 @@ interval beside each (the one whose hidden area is larger: the twist's change ov
 exactly from the roots, against a cubic through the rates around it; measured on the same
 joints, as good as both intervals: mean 0.05 % against 0.04 %), as many as the sweep has
 chains, each in as many steps as a chain has angles, so that the refinement is the sweep's own
-compiled continuation run a second time (``qs_batched._continue``, in a scan over the two
-phases: one copy of the program, not two; compile is most of a chunk program's cost).
+compiled continuation run once more (``qs_batched._continue``, in ``qs_sweep.revolution``'s
+loop over its phases: one copy of the program, not two; compile is most of a chunk
+program's cost).
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ import jax
 import jax.numpy as jnp
 
 from .kinematics import TWIST, Model
-from .qs_batched import _angle_order, _continue, angles, chain_starts
+from .qs_batched import _angle_order
+from .qs_sweep import revolution
 from .state import STATE_SCALE
 
 
@@ -63,49 +65,35 @@ def _regions(r, z, v, chains: int, steps: int, margin):
 
 
 def sweep_extrema(models: Model, settings, atol):
-    """``qs_batched.sweep`` and the extrema between its angles: (r (joints, n), ok, hi, lo,
-    refined ok (joints,), the two phases' ``Passes``).
+    """``qs_sweep.sweep`` and the extrema between its angles: (r (joints, n), ok, hi, lo,
+    refined ok (joints,), the Newton passes of the sweep (its rounds summed) and of the
+    refinement).
 
-    Phase 0 is the sweep (each chain continued one angle further, to the next chain's first, so
-    that both phases have one shape; r and ok are those of the sweep's own angles, as
-    ``sweep``'s). Phase 1 sweeps one sample interval beside each of the largest local maxima and
-    smallest local minima of each joint's r (``_regions``; one lane per chain), those within
-    ``settings.refine_margin`` of the sampled peak-to-peak of the sampled extreme, in as many
-    steps as a chain has angles, continued from the sweep's root at the interval's first angle
-    by the sweep's own Newton passes. Where the coarse step and the fine ones follow the same
-    branch, the refined values at the interval's ends are the sweep's own, and between them
-    those of a sweep at n / chains times as many angles. A refined step that did not converge,
-    and the rest of its interval, are left out: hi and lo are then still at least the samples'
-    extrema, and the joint is flagged in the refined ok only."""
-    n, c = settings.samples_per_revolution, settings.chains
-    steps = n // c
-    dtheta = 2.0 * math.pi / n
-    grid = angles(settings)
-    grid = jnp.concatenate([grid, grid[:, -1:] + dtheta], axis=1)  # the next chain's first
-    # the sweep's own start (``qs_batched.chain_starts``: phase 0 confirms a trust-region root)
-    start, v_start, started, damped = chain_starts(models, settings, grid[:, 0])
-    joints = start.shape[0]
-    sweep_in = (jnp.broadcast_to(grid, (joints,) + grid.shape), start, v_start,
-                jnp.ones((joints, c), bool))
-    pick = lambda p, a, b: jax.tree.map(lambda x, y: jnp.where(p == 0, x, y), a, b)  # noqa: E731
-
-    def phase(carry, p):
-        theta, z0, v0, active = pick(p, sweep_in,
-                                     _regions(*carry, c, steps, settings.refine_margin))
-        _, (rr, passes, zz, vv, ok) = _continue(
-            models, settings, atol, theta, jnp.where(p == 0, dtheta, dtheta / steps), z0, v0,
-            start=(p == 0) & damped, path=True, active=active)
-        carry = pick(p, tuple(_angle_order(x[:-1]) for x in (rr, zz, vv)), carry)
-        done = jnp.where(p == 0, jnp.all(ok[steps - 1], axis=-1), jnp.all(ok[-1], axis=-1))
-        return carry, (rr, ok & active, passes, done)
-
-    zeros = jnp.zeros((joints, n) + start.shape[2:])
-    (r, _, _), (rr, held, passes, ok) = jax.lax.scan(phase, (zeros[..., 0], zeros, zeros),
-                                                     jnp.arange(2))
-    fine, held = rr[1], held[1]  # (steps + 1, joints, chains)
+    The sweep is ``qs_sweep.revolution``'s (each chain continued one angle further, to the
+    next chain's first, so that the sweep and the refinement have one shape, and where the
+    contact model asks, each chain's start checked against it; r and ok are those of the
+    sweep's own angles, as ``sweep``'s).  The refinement sweeps one sample interval beside
+    each of the largest local maxima and smallest local minima of each joint's r
+    (``_regions``; one lane per chain), those within ``settings.refine_margin`` of the sampled
+    peak-to-peak of the sampled extreme, in as many steps as a chain has angles, continued
+    from the sweep's root at the interval's first angle by the sweep's own Newton passes.
+    Where the coarse step and the fine ones follow the same branch, the refined values at the
+    interval's ends are the sweep's own, and between them those of a sweep at n / chains times
+    as many angles. A refined step that did not converge, and the rest of its interval, are
+    left out: hi and lo are then still at least the samples' extrema, and the joint is
+    flagged in the refined ok only."""
+    c = settings.chains
+    steps = settings.samples_per_revolution // c
+    out, ok, passes, fine = revolution(
+        models, settings, atol,
+        refine=lambda r, z, v: _regions(r, z, v, c, steps, settings.refine_margin))
+    r, z, v = (_angle_order(out[i][:-1]) for i in (0, 2, 3))
+    active = _regions(r, z, v, c, steps, settings.refine_margin)[-1]  # the refined lanes
+    fine_r, fine_passes, fine_ok = fine[0], fine[1], fine[-1]  # (steps + 1, joints, chains)
+    held = fine_ok & active
     is_hi = jnp.arange(c) < c - c // 2
     hi = jnp.maximum(jnp.max(r, axis=1),
-                     jnp.max(jnp.where(held & is_hi, fine, -jnp.inf), axis=(0, 2)))
+                     jnp.max(jnp.where(held & is_hi, fine_r, -jnp.inf), axis=(0, 2)))
     lo = jnp.minimum(jnp.min(r, axis=1),
-                     jnp.min(jnp.where(held & ~is_hi, fine, jnp.inf), axis=(0, 2)))
-    return r, ok[0] & jnp.all(started, axis=-1), hi, lo, ok[1], passes
+                     jnp.min(jnp.where(held & ~is_hi, fine_r, jnp.inf), axis=(0, 2)))
+    return r, ok, hi, lo, jnp.all(fine_ok[-1], axis=-1), (passes, fine_passes)

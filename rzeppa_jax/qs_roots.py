@@ -1,6 +1,6 @@
 """The irregularity of a joint at the batched sweep's roots, differentiable with respect to
 the joint by the implicit function theorem (the allocation's gradient, issue 18): the roots z
-and [G_z | G_theta] there come from ``qs_batched.sweep(..., roots=True)``, forward only, and
+and [G_z | G_theta] there come from ``qs_sweep.sweep(..., roots=True)``, forward only, and
 these functions rebuild r from them with the roots' dependence on the errors held by
 stop-gradients, so that reverse mode sees one Jacobian-vector product of the residual and two
 linear solves per angle, no solver loop.
@@ -20,7 +20,7 @@ from .state import STATE_SCALE
 class WrittenOutLU(lx.AbstractLinearSolver):
     """lineax's LU with ``qs_batched.pivoted_solve``'s written-out elimination instead of
     LAPACK's (whose kernels deadlock two at a time in jaxlib 0.10.2), for optimistix's solvers
-    in a program whose chunks run side by side (``qs_batched.trust_region_starts``).  Square,
+    in a program whose chunks run side by side (``qs_sweep.trust_region_starts``).  Square,
     nonsingular matrices of one array in and out (the quasi-static Jacobian)."""
 
     def init(self, operator, options):

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
-from . import qs_batched, qs_extrema, qs_roots
+from . import qs_batched, qs_extrema, qs_roots, qs_sweep
 from .dynamics import observe
 from .errors import Errors
 from .kinematics import CAGE, TWIST, CageSupport, Model, make_model, static_forces
@@ -167,7 +167,7 @@ class QuasiStaticSettings(AbstractSolutionPath):
         take the per-joint engine)."""
         if not self.batched_engine(models):
             return super().irregularity_batch(models)
-        r, ok, _ = qs_batched.sweep(models, self, _newton_atol(self, models))
+        r, ok, _ = qs_sweep.sweep(models, self, _newton_atol(self, models))
         return jnp.concatenate([r, r[:, :1]], axis=1), ok
 
     def extremes_batch(self, models: Model):
@@ -220,7 +220,7 @@ class QuasiStaticSettings(AbstractSolutionPath):
 
     def _start_root(self, model: Model, theta):
         """``_solve_one`` with its linear solves written out (no LAPACK): the batched
-        engine's chain starts where the contact model asks (``qs_batched``)."""
+        engine's chain starts where the contact model asks (``qs_sweep``)."""
         return _solve_one(model, theta, self, qs_roots.WrittenOutLU())
 
     def batched_engine(self, models: Model) -> bool:
@@ -230,13 +230,13 @@ class QuasiStaticSettings(AbstractSolutionPath):
     def roots_batch(self, models: Model):
         """A batch's sweep with its roots: (r, ok, z, jac), z (joints, n, 15) and
         [G_z | G_theta] there (joints, n, 15, 16) in angle order, for ``rates_at_roots``;
-        forward only (no gradient flows through).  The batched engine's (``qs_batched.sweep``
+        forward only (no gradient flows through).  The batched engine's (``qs_sweep.sweep``
         with ``roots``) where it applies, else each joint's sweep (the per-joint engine) and
         the Jacobian at its roots."""
         models = jax.lax.stop_gradient(models)
         g = self._residual
         if self.batched_engine(models):
-            r, ok, _, z, jac = qs_batched.sweep(models, self, _newton_atol(self, models),
+            r, ok, _, z, jac = qs_sweep.sweep(models, self, _newton_atol(self, models),
                                                 roots=True)
             return jnp.concatenate([r, r[:, :1]], axis=1), ok, z, jac
 
@@ -263,12 +263,13 @@ class QuasiStaticSettings(AbstractSolutionPath):
 
     def fallback(self) -> QuasiStaticSettings | None:
         """The settings a failed sample is re-solved with: the per-joint engine with the trust
-        region at every angle and four times the step budget (None once robust: no better
-        one here)."""
+        region at every angle, four times the step budget and one chain (no start but the
+        first, which the per-joint engine does not check against a chain before it: with
+        play a start can land on another equilibrium, ``qs_sweep``) (None once robust)."""
         if self.robust:
             return None
         return dataclasses.replace(self, robust=True, max_steps=4 * self.max_steps,
-                                   engine="per-joint")
+                                   engine="per-joint", chains=1)
 
 
 # ----------------------------------------------------------------------------- residual

@@ -164,6 +164,48 @@ def test_batched_engine_finds_the_per_joint_roots(statics):
                                rtol=0, atol=1e-6 * np.ptp(refs[1]))
 
 
+# a fresh joint of the clearance allocation's check (P99 <= 0.1 % at 15 deg, default play,
+# seed 1000003, joint 733): its tolerances (U[-t, t] in each error) and standard sample
+CHAIN_START_TOLERANCES = dict(
+    cage_flatness_mm=0.06806218947200945, inner_groove_radius_mm=0.01,
+    outer_groove_radius_mm=0.01, inner_groove_inclination_deg=0.1260654438422184,
+    outer_groove_inclination_deg=0.14198921564494643)
+CHAIN_START_XI = [
+    0.02670668, -0.77265239, -0.94417538, 0.82530811, -0.30692045, 0.74290674, -0.9978274,
+    -0.93588893, -0.61775907, 0.03748643, -0.14871746, -0.8265459, 0.9823694, -0.50495131,
+    0.92493294, 0.54490247, -0.2046463, 0.2341953, 0.56497213, -0.81244446, 0.59992329,
+    0.13935829, 0.14072385, 0.80269378, 0.75726326, 0.46737257, -0.2093843, 0.03866423,
+    -0.74345379, -0.8409404]
+
+
+@pytest.mark.slow  # stage 2: two batched and one per-joint clearance program (~5 min cold)
+def test_each_chain_start_agrees_with_the_chain_before_it():
+    """A joint with two equilibria at a chain start (270 deg, default settings: 128 angles, 8
+    chains, inertial loads): started from the ideal kinematics there, the chain landed on the
+    other one (measured before ``qs_sweep``'s check: the batched sweep flagged the joint, its
+    refined sweep read a peak-to-peak of 3.2 % and the per-joint engine 16.7 %, at 128 and at
+    1,024 angles).  With the check, the batched sweep and the refined one converge and read,
+    at every angle, the irregularity of one chain turning through the whole revolution from
+    0 deg (the per-joint engine, optimistix's solvers, chains = 1: no start but the first),
+    to 1e-6 of its peak-to-peak (Newton's step test in the balls' soft directions, as in
+    ``test_batched_engine_finds_the_per_joint_roots``)."""
+    from rzeppa_jax import montecarlo as mc
+    from rzeppa_jax.errors import errors_from_flat
+
+    params = rz.JointParams(contact=ClearanceContact())
+    spec = mc.ToleranceSpec.from_engineering(**CHAIN_START_TOLERANCES)
+    errors = spec.scale(errors_from_flat(jnp.asarray(CHAIN_START_XI)))
+    models = jax.tree.map(lambda x: jnp.stack([x]), make_model(params, errors, 15.0 * rz.DEG))
+    r, ok = jax.jit(RUNNING.irregularity_batch)(models)
+    r_x, ok_x, _, _ = jax.jit(dataclasses.replace(RUNNING, refine=True).extremes_batch)(
+        models)
+    ref = np.asarray(rz.quasistatic(params, errors, 15.0 * rz.DEG,
+                                    dataclasses.replace(RUNNING, chains=1)).irregularity)
+    assert bool(ok[0]) and bool(ok_x[0])
+    for got in (r, r_x):
+        np.testing.assert_allclose(np.asarray(got[0]), ref, rtol=0, atol=1e-6 * np.ptp(ref))
+
+
 @pytest.mark.slow  # stage 2: the running clearance sweep's program (~3.5 min cold)
 def test_oversized_groove_carries_no_preload(running):
     """An outer groove 0.3 mm deeper (its medial radius +0.3 mm) or an inner groove 0.3 mm

@@ -23,7 +23,7 @@ def _extremes(settings, dense):
     without refinement, and the intervals the refinement swept (their first coarse angle
     indices and whether each ran, maxima first: ``qs_extrema._regions``), for the same
     joints."""
-    from rzeppa_jax import qs_batched, qs_extrema
+    from rzeppa_jax import qs_extrema, qs_sweep
     from rzeppa_jax.quasistatic import _newton_atol
 
     xi = jax.vmap(lambda i: SPEC.standard_sample(jax.random.fold_in(jax.random.key(5), i)))(
@@ -37,7 +37,7 @@ def _extremes(settings, dense):
         m = models(xi)
         r, ok, hi, lo = settings.extremes_batch(m)
         rd, okd = ref.irregularity_batch(m)
-        rs, _, _, z, v = qs_batched.sweep(m, settings, _newton_atol(settings, m), path=True)
+        rs, _, _, z, v = qs_sweep.sweep(m, settings, _newton_atol(settings, m), path=True)
         theta, _, _, active = qs_extrema._regions(rs, z, v, c, n // c, settings.refine_margin)
         first = jnp.round(theta[..., 0] / (2 * jnp.pi / n)).astype(int)
         return r[:, :-1], ok, hi, lo, rd[:, :-1], okd, first, active

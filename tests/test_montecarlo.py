@@ -188,12 +188,15 @@ def test_the_batched_engine_flags_what_it_cannot_converge(spec, params):
     program as the default's) cannot be met: every sample of the batched engine must come
     back failed (ok False), never a converged-looking number, however many times it halves
     its step; Monte Carlo re-solves such samples with the fallback, the per-joint engine with
-    the trust region at every angle."""
+    the trust region at every angle, in one chain (a start it does not check against the
+    chain before, as the batched engine does where the contact model asks, is the first
+    angle's only)."""
     st = rz.QuasiStaticSettings(atol=1e-30, rtol=1e-30)
     out = mc.make_evaluator(spec, params, BETA, st)(jax.random.key(SEED), np.arange(CHUNK))
     assert not np.asarray(out["ok"]).any()
     fb = st.fallback()
     assert fb.engine == "per-joint" and fb.robust and fb.max_steps == 4 * st.max_steps
+    assert fb.chains == 1
     with pytest.raises(ValueError, match=r"engine = 'fast'; allowed: 'per-joint', 'batched'"):
         rz.QuasiStaticSettings(engine="fast")
 

@@ -1,6 +1,8 @@
 """The kineto-static path (issue 3): an independent solution checked against the dynamic one,
 exact statics, implicit-differentiation gradients, and its failure report."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -408,7 +410,7 @@ def test_each_lanes_pass_count_is_its_own_and_the_slow_lanes_finish_compacted():
     converged.  A counter of the batch's passes instead of the lane's fails the first
     check, one of nothing the second and third, a sweep without compaction the last."""
     from rzeppa_jax import montecarlo as mc
-    from rzeppa_jax import qs_batched
+    from rzeppa_jax import qs_batched, qs_sweep
     from rzeppa_jax.kinematics import make_model
     from rzeppa_jax.quasistatic import _newton_atol
 
@@ -421,7 +423,7 @@ def test_each_lanes_pass_count_is_its_own_and_the_slow_lanes_finish_compacted():
     @jax.jit
     def passes(xi):
         models = jax.vmap(lambda x: make_model(params, spec.scale(x), 15 * rz.DEG))(xi)
-        _, ok, p = qs_batched.sweep(models, settings, _newton_atol(settings, models))
+        _, ok, p = qs_sweep.sweep(models, settings, _newton_atol(settings, models))
         return ok, p
 
     ok_a, a = passes(xi)  # joints 1 and 2
@@ -455,7 +457,7 @@ def test_newtons_contraction_test_ends_earlier_at_the_same_roots(monkeypatch):
     drops it wherever the step before contracted, at most of a lane's angles (asserted: at
     a third of them at least; 0 if the test never fires)."""
     from rzeppa_jax import montecarlo as mc
-    from rzeppa_jax import qs_batched
+    from rzeppa_jax import qs_batched, qs_sweep
     from rzeppa_jax.kinematics import make_model
     from rzeppa_jax.quasistatic import _newton_atol
 
@@ -467,7 +469,7 @@ def test_newtons_contraction_test_ends_earlier_at_the_same_roots(monkeypatch):
     def sweep():  # a new function each time: jax.jit caches the trace of a function
         def run(xi):
             models = jax.vmap(lambda x: make_model(params, spec.scale(x), 15 * rz.DEG))(xi)
-            return qs_batched.sweep(models, settings, _newton_atol(settings, models))
+            return qs_sweep.sweep(models, settings, _newton_atol(settings, models))
         return jax.jit(run)(xi)
 
     r, ok, p = sweep()
@@ -501,3 +503,45 @@ def test_a_capped_newton_step_is_shortened_to_the_cap():
 
     np.testing.assert_allclose(np.asarray(one_pass(1e3)), [[1e3, -5e2]], rtol=1e-9)
     np.testing.assert_allclose(np.asarray(one_pass(None)), np.asarray(root), rtol=1e-9)
+
+
+def test_a_chain_whose_start_disagrees_is_run_again_from_the_chain_before(monkeypatch):
+    """``qs_sweep``'s check of each chain's start (``SolverHints.check_chain_starts``, the
+    clearance model's), here forced on for the paper's model (one equilibrium at each angle:
+    its chains agree) with chain 2's start reported as not found (``chain_starts``'
+    ``started``; unchecked, such a joint is flagged): the check runs chain 2 again from chain
+    1's root continued to chain 2's first angle, and the joint converges, with the
+    irregularity of the plain sweep (unchecked, no defect) at every angle to 1e-10 of its
+    peak-to-peak (two continuations of one root, each within Newton's tolerance, 1e-8 urad,
+    of it: r moves by ~1e-12 relative).  The joints and program of the contraction test
+    above (one compile, where the persistent cache holds it)."""
+    from rzeppa_jax import montecarlo as mc
+    from rzeppa_jax import qs_sweep
+    from rzeppa_jax.contact import PaperContact
+    from rzeppa_jax.kinematics import make_model
+    from rzeppa_jax.quasistatic import _newton_atol
+
+    params, spec = rz.JointParams(), mc.ToleranceSpec.paper()
+    settings = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4)
+    xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(5), i)))(
+        jnp.arange(2))
+    good_starts = qs_sweep.chain_starts
+
+    def lost_start(models, settings, theta0):
+        z, v, started, damped = good_starts(models, settings, theta0)
+        return z, v, started.at[:, 2].set(False), damped
+
+    def sweep():  # a new function each time: jax.jit caches the trace of a function
+        def run(xi):
+            models = jax.vmap(lambda x: make_model(params, spec.scale(x), 15 * rz.DEG))(xi)
+            return qs_sweep.sweep(models, settings, _newton_atol(settings, models))
+        return jax.jit(run)(xi)
+
+    r0, ok0, _ = sweep()
+    monkeypatch.setattr(PaperContact, "hints", dataclasses.replace(PaperContact.hints,
+                                                                   check_chain_starts=True))
+    monkeypatch.setattr(qs_sweep, "chain_starts", lost_start)
+    r1, ok1, _ = sweep()
+    assert bool(ok0.all()) and bool(ok1.all())
+    np.testing.assert_allclose(np.asarray(r1), np.asarray(r0), rtol=0,
+                               atol=1e-10 * float(np.ptp(np.asarray(r0), axis=1).min()))

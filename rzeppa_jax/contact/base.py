@@ -28,11 +28,14 @@ class SolverHints(eqx.Module):
     continuation_trust_region: run the trust region from each continuation predictor too
         (for contacts that open and close between two angles), not only from the start.
     trust_region_start: the batched quasi-static engine starts each chain by the per-joint
-        engine's trust region (``qs_batched.trust_region_starts``) instead of its own damped
+        engine's trust region (``qs_sweep.trust_region_starts``) instead of its own damped
         search (its linear solves written out, ``qs_roots.WrittenOutLU``: no LAPACK).
     max_newton_step: the longest step the batched quasi-static engine's Newton passes take, in
         state units in any coordinate (``qs_batched``; None: no limit), for a model where a
         linearisation can be nearly singular (a ball floating in its play).
+    check_chain_starts: the batched quasi-static engine checks each chain's start against
+        the chain before it continued to that angle, and runs a chain that disagrees again
+        from there (``qs_sweep``), for a model with more than one equilibrium at an angle.
     """
 
     newton_atol: float | None = eqx.field(static=True, default=None)
@@ -41,6 +44,7 @@ class SolverHints(eqx.Module):
     continuation_trust_region: bool = eqx.field(static=True, default=False)
     trust_region_start: bool = eqx.field(static=True, default=False)
     max_newton_step: float | None = eqx.field(static=True, default=None)
+    check_chain_starts: bool = eqx.field(static=True, default=False)
 
 
 class AbstractContactModel(eqx.Module):
