@@ -29,7 +29,8 @@ per-joint engine, to its tolerance.  z' comes from the implicit function theorem
 Jacobian of the last iterate, as there.  Each pass's G and G_z come from the settings
 (``QuasiStaticSettings._value_and_state_jacobian``: per-ball derivatives where the contact
 model has them, else ``jax.jacfwd`` of the residual), at a fixed angle: the kinematic
-reference is computed once per solve, and G_theta once at its last iterate.
+reference is computed once per solve, and G_theta once at its last iterate.  The revolution
+built on this continuation (each chain's start, and its check; the sweep) is ``qs_sweep``'s.
 """
 
 from __future__ import annotations
@@ -364,8 +365,8 @@ def angles(settings):
 
 def _continue(models: Model, settings, atol, theta, dtheta, z, v, start=True,
               roots: bool = False, path: bool = False, active=None):
-    """The continuation of ``sweep`` over lanes (joints, chains): lane (i, c) through the
-    angles ``theta[..., c, :]`` (shape (chains, steps) shared by the joints, or (joints,
+    """The continuation of ``qs_sweep.sweep`` over lanes (joints, chains): lane (i, c)
+    through the angles ``theta[..., c, :]`` (shape (chains, steps) shared by the joints, or (joints,
     chains, steps)), equally spaced by ``dtheta``, from z (joints, chains, 15) with the path
     rate v there.  ``start`` (a bool, traced or not): z is a start guess at the first angle,
     solved there by the damped search (``START_DAMPING``, the start's budget); else z is

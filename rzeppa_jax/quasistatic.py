@@ -73,7 +73,8 @@ class QuasiStaticSettings(AbstractSolutionPath):
         exact to far below 1e-6 urad.
     max_steps: Newton / trust-region iterations per angle (the trust region from the ideal
         kinematics uses 10-25, Newton along the continuation 2-4).
-    chains: parallel continuation chains over the revolution (see ``_sweep``).
+    chains: parallel continuation chains over the revolution (``_sweep``; the per-joint engine
+        runs one where the contact model asks: ``SolverHints.check_chain_starts``).
     engine: how a batch of joints is swept (``irregularity_batch``, the Monte Carlo path):
         "batched" (default) solves every joint and chain of the batch in one set of loops
         (``qs_batched``: the same roots as the per-joint engine to 1e-10 of the peak-to-peak,
@@ -237,7 +238,7 @@ class QuasiStaticSettings(AbstractSolutionPath):
         g = self._residual
         if self.batched_engine(models):
             r, ok, _, z, jac = qs_sweep.sweep(models, self, _newton_atol(self, models),
-                                                roots=True)
+                                              roots=True)
             return jnp.concatenate([r, r[:, :1]], axis=1), ok, z, jac
 
         def one(model):
@@ -263,9 +264,8 @@ class QuasiStaticSettings(AbstractSolutionPath):
 
     def fallback(self) -> QuasiStaticSettings | None:
         """The settings a failed sample is re-solved with: the per-joint engine with the trust
-        region at every angle, four times the step budget and one chain (no start but the
-        first, which the per-joint engine does not check against a chain before it: with
-        play a start can land on another equilibrium, ``qs_sweep``) (None once robust)."""
+        region at every angle, four times the step budget and one chain (its starts are not
+        checked as ``qs_sweep``'s: the first is its only) (None once robust)."""
         if self.robust:
             return None
         return dataclasses.replace(self, robust=True, max_steps=4 * self.max_steps,
@@ -359,10 +359,10 @@ def _sweep(model: Model, settings: QuasiStaticSettings):
     Newton from the first-order predictor z + z' dtheta (z' from the implicit function theorem,
     needed anyway for the irregularity), which leaves an O(dtheta^2) start and 2-4 Newton steps.
     """
-    n, c = settings.samples_per_revolution, settings.chains
+    hints = model.contact.hints  # one chain where a start needs qs_sweep's check
+    n, c = settings.samples_per_revolution, 1 if hints.check_chain_starts else settings.chains
     theta = (2.0 * math.pi / n) * jnp.arange(n).reshape(c, n // c)
     inertial = settings.inertial
-    hints = model.contact.hints
     robust = settings.robust or hints.continuation_trust_region
 
     def chain(th_c):

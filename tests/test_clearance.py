@@ -178,7 +178,7 @@ CHAIN_START_XI = [
     -0.74345379, -0.8409404]
 
 
-@pytest.mark.slow  # stage 2: two batched and one per-joint clearance program (~5 min cold)
+@pytest.mark.slow  # stage 2: two batched and two per-joint clearance programs (~6 min cold)
 def test_each_chain_start_agrees_with_the_chain_before_it():
     """A joint with two equilibria at a chain start (270 deg, default settings: 128 angles, 8
     chains, inertial loads): started from the ideal kinematics there, the chain landed on the
@@ -188,7 +188,8 @@ def test_each_chain_start_agrees_with_the_chain_before_it():
     at every angle, the irregularity of one chain turning through the whole revolution from
     0 deg (the per-joint engine, optimistix's solvers, chains = 1: no start but the first),
     to 1e-6 of its peak-to-peak (Newton's step test in the balls' soft directions, as in
-    ``test_batched_engine_finds_the_per_joint_roots``)."""
+    ``test_batched_engine_finds_the_per_joint_roots``); so does the per-joint engine at its
+    default settings, which runs one chain where the contact model asks for the check."""
     from rzeppa_jax import montecarlo as mc
     from rzeppa_jax.errors import errors_from_flat
 
@@ -201,9 +202,11 @@ def test_each_chain_start_agrees_with_the_chain_before_it():
         models)
     ref = np.asarray(rz.quasistatic(params, errors, 15.0 * rz.DEG,
                                     dataclasses.replace(RUNNING, chains=1)).irregularity)
+    # and the per-joint engine asked for its default 8 chains runs one on this model
+    per_joint = rz.quasistatic(params, errors, 15.0 * rz.DEG, RUNNING).irregularity
     assert bool(ok[0]) and bool(ok_x[0])
-    for got in (r, r_x):
-        np.testing.assert_allclose(np.asarray(got[0]), ref, rtol=0, atol=1e-6 * np.ptp(ref))
+    for got in (r[0], r_x[0], per_joint):
+        np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=1e-6 * np.ptp(ref))
 
 
 @pytest.mark.slow  # stage 2: the running clearance sweep's program (~3.5 min cold)
