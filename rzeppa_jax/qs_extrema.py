@@ -87,10 +87,9 @@ def sweep_extrema(models: Model, settings, atol):
     out, ok, passes, fine = revolution(
         models, settings, atol,
         refine=lambda r, z, v: _regions(r, z, v, c, steps, settings.refine_margin))
-    r, z, v = (_angle_order(out[i][:-1]) for i in (0, 2, 3))
-    active = _regions(r, z, v, c, steps, settings.refine_margin)[-1]  # the refined lanes
-    fine_r, fine_passes, fine_ok = fine[0], fine[1], fine[-1]  # (steps + 1, joints, chains)
-    held = fine_ok & active
+    r = _angle_order(out[0][:-1])
+    fine_r, fine_passes, fine_ok, active = fine[0], fine[1], fine[-2], fine[-1]
+    held = fine_ok & active  # (steps + 1, joints, chains)
     is_hi = jnp.arange(c) < c - c // 2
     hi = jnp.maximum(jnp.max(r, axis=1),
                      jnp.max(jnp.where(held & is_hi, fine_r, -jnp.inf), axis=(0, 2)))

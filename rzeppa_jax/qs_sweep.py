@@ -79,15 +79,20 @@ def grid(settings):
     return jnp.concatenate([theta, theta[:, -1:] + 2.0 * math.pi / theta.size], axis=1)
 
 
+def _before(x):
+    """Each chain's predecessor's value at its last angle (the last chain the first's):
+    x (angles, joints, chains, ...) -> (joints, chains, ...)."""
+    return jnp.roll(x[-1], 1, axis=1)
+
+
 def disagreeing(r, z, ok, started):
     """The chains (joints, chains) whose start differs from the chain before continued to it
     (the last chain before the first), or was not found (``started``) or not confirmed, where
     that one converged all the way: r, z, ok the continuation's outputs over ``grid``
     (angles, joints, chains, ...)."""
-    before = lambda x: jnp.roll(x[-1], 1, axis=1)  # noqa: E731
-    differs = ((jnp.abs(before(z)[..., TWIST] - z[0][..., TWIST]) > CHECK_TWIST)
-               | (jnp.abs(before(r) - r[0]) > CHECK_RATE) | ~ok[0] | ~started)
-    return before(ok) & differs
+    differs = ((jnp.abs(_before(z)[..., TWIST] - z[0][..., TWIST]) > CHECK_TWIST)
+               | (jnp.abs(_before(r) - r[0]) > CHECK_RATE) | ~ok[0] | ~started)
+    return _before(ok) & differs
 
 
 def revolution(models: Model, settings, atol, roots: bool = False, refine=None):
@@ -112,14 +117,13 @@ def revolution(models: Model, settings, atol, roots: bool = False, refine=None):
     theta = jnp.broadcast_to(theta, (joints,) + theta.shape)
     everyone = jnp.ones((joints, c), bool)
     order = lambda x: _angle_order(x[:-1])  # noqa: E731
-    before = lambda x: jnp.roll(x[-1], 1, axis=1)  # noqa: E731  (the chain before, its end)
 
     def rate(x):  # z' at the last angle: carried, or from [G_z | G_theta]
         return -pivoted_solve(x[-1][..., :-1], x[-1][..., -1]) if roots else x[-1]
 
     def inputs(phase, out, redo):
         swept = (theta, dtheta, z, v, everyone)
-        again = (theta, dtheta, before(out[2]), jnp.roll(rate(out[3]), 1, axis=1), redo)
+        again = (theta, dtheta, _before(out[2]), jnp.roll(rate(out[3]), 1, axis=1), redo)
         if refine is None:
             return jax.tree.map(lambda a, b: jnp.where(phase == _SWEEP, a, b), swept, again)
         t, z0, v0, act = refine(order(out[0]), order(out[2]), order(out[3]))
@@ -143,7 +147,8 @@ def revolution(models: Model, settings, atol, roots: bool = False, refine=None):
         passes = jax.tree.map(lambda p, q: p + jnp.where(swept, q, 0), passes, new[1])
         agreed = jnp.where(phase == _SWEEP, started, agreed | lanes)
         if refine is not None:
-            fine = jax.tree.map(lambda a, b: jnp.where(phase == _REFINE, a, b), new, fine)
+            fine = jax.tree.map(lambda a, b: jnp.where(phase == _REFINE, a, b), new + (act,),
+                                fine)
         if check:
             redo = jnp.where(swept, disagreeing(out[0], out[2], out[-1], agreed), redo)
         more = jnp.any(redo) & (rounds < c)
@@ -157,7 +162,7 @@ def revolution(models: Model, settings, atol, roots: bool = False, refine=None):
              jnp.zeros(lane + (n,)), jnp.zeros(lane + ((n, n + 1) if roots else (n,))),
              jnp.zeros(lane, bool))
     init = (jnp.int32(_SWEEP), jnp.int32(0), zeros, zeros[1], started,
-            jnp.zeros_like(started), zeros if refine is not None else ())
+            jnp.zeros_like(started), zeros + (everyone,) if refine is not None else ())
     _, _, out, passes, agreed, redo, fine = jax.lax.while_loop(
         lambda s: s[0] != _DONE, body, init)
     ok = jnp.all(out[-1][steps - 1] & agreed & ~redo, axis=-1)

@@ -447,6 +447,33 @@ def test_each_lanes_pass_count_is_its_own_and_the_slow_lanes_finish_compacted():
     assert np.any(np.asarray(a.lockstep) < lanes_a.max(axis=(1, 2)))
 
 
+def _fresh_sweep(xi):
+    """``qs_sweep.sweep`` of the paper's tolerances' joints ``xi`` (32 angles, 4 chains, 15
+    deg), traced anew each call (jax.jit caches the trace of a function: a monkeypatched
+    setting must reach a new trace) and run; the contraction and chain-start tests' program."""
+    from rzeppa_jax import montecarlo as mc
+    from rzeppa_jax import qs_sweep
+    from rzeppa_jax.kinematics import make_model
+    from rzeppa_jax.quasistatic import _newton_atol
+
+    params, spec = rz.JointParams(), mc.ToleranceSpec.paper()
+    settings = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4)
+
+    def run(xi):
+        models = jax.vmap(lambda x: make_model(params, spec.scale(x), 15 * rz.DEG))(xi)
+        return qs_sweep.sweep(models, settings, _newton_atol(settings, models))
+    return jax.jit(run)(xi)
+
+
+def _paper_joints(key, n):
+    """n joints of the paper's tolerances' population (standard samples, key ``key``)."""
+    from rzeppa_jax import montecarlo as mc
+
+    spec = mc.ToleranceSpec.paper()
+    return jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(key), i)))(
+        jnp.arange(n))
+
+
 def test_newtons_contraction_test_ends_earlier_at_the_same_roots(monkeypatch):
     """The batched engine's Newton iteration also stops where the error bound of a
     contraction (``qs_batched.CONTRACTION`` of the tolerance) holds: against the step test
@@ -456,25 +483,12 @@ def test_newtons_contraction_test_ends_earlier_at_the_same_roots(monkeypatch):
     after a step of about the tolerance's size only to confirm it, and the contraction test
     drops it wherever the step before contracted, at most of a lane's angles (asserted: at
     a third of them at least; 0 if the test never fires)."""
-    from rzeppa_jax import montecarlo as mc
-    from rzeppa_jax import qs_batched, qs_sweep
-    from rzeppa_jax.kinematics import make_model
-    from rzeppa_jax.quasistatic import _newton_atol
+    from rzeppa_jax import qs_batched
 
-    params, spec = rz.JointParams(), mc.ToleranceSpec.paper()
-    settings = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4)
-    xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(5), i)))(
-        jnp.arange(2))
-
-    def sweep():  # a new function each time: jax.jit caches the trace of a function
-        def run(xi):
-            models = jax.vmap(lambda x: make_model(params, spec.scale(x), 15 * rz.DEG))(xi)
-            return qs_sweep.sweep(models, settings, _newton_atol(settings, models))
-        return jax.jit(run)(xi)
-
-    r, ok, p = sweep()
+    xi = _paper_joints(5, 2)
+    r, ok, p = _fresh_sweep(xi)
     monkeypatch.setattr(qs_batched, "CONTRACTION", 0.0)
-    r0, ok0, p0 = sweep()
+    r0, ok0, p0 = _fresh_sweep(xi)
     assert bool(ok.all()) and bool(ok0.all())
     p2p = np.ptp(np.asarray(r0), axis=1)
     assert np.max(np.abs(np.asarray(r) - np.asarray(r0)), axis=1).max() <= 1e-10 * p2p.min()
@@ -515,33 +529,21 @@ def test_a_chain_whose_start_disagrees_is_run_again_from_the_chain_before(monkey
     peak-to-peak (two continuations of one root, each within Newton's tolerance, 1e-8 urad,
     of it: r moves by ~1e-12 relative).  The joints and program of the contraction test
     above (one compile, where the persistent cache holds it)."""
-    from rzeppa_jax import montecarlo as mc
     from rzeppa_jax import qs_sweep
     from rzeppa_jax.contact import PaperContact
-    from rzeppa_jax.kinematics import make_model
-    from rzeppa_jax.quasistatic import _newton_atol
 
-    params, spec = rz.JointParams(), mc.ToleranceSpec.paper()
-    settings = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4)
-    xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(5), i)))(
-        jnp.arange(2))
+    xi = _paper_joints(5, 2)
     good_starts = qs_sweep.chain_starts
 
     def lost_start(models, settings, theta0):
         z, v, started, damped = good_starts(models, settings, theta0)
         return z, v, started.at[:, 2].set(False), damped
 
-    def sweep():  # a new function each time: jax.jit caches the trace of a function
-        def run(xi):
-            models = jax.vmap(lambda x: make_model(params, spec.scale(x), 15 * rz.DEG))(xi)
-            return qs_sweep.sweep(models, settings, _newton_atol(settings, models))
-        return jax.jit(run)(xi)
-
-    r0, ok0, _ = sweep()
+    r0, ok0, _ = _fresh_sweep(xi)
     monkeypatch.setattr(PaperContact, "hints", dataclasses.replace(PaperContact.hints,
                                                                    check_chain_starts=True))
     monkeypatch.setattr(qs_sweep, "chain_starts", lost_start)
-    r1, ok1, _ = sweep()
+    r1, ok1, _ = _fresh_sweep(xi)
     assert bool(ok0.all()) and bool(ok1.all())
     np.testing.assert_allclose(np.asarray(r1), np.asarray(r0), rtol=0,
                                atol=1e-10 * float(np.ptp(np.asarray(r0), axis=1).min()))
