@@ -60,6 +60,11 @@ def enable_compile_cache(directory: str | Path | None = None) -> Path | None:
                       f"{ENV} to a writable folder or to 'off'", stacklevel=2)
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+        # every program, not only those compiling for over a second (JAX's default): a
+        # command's ~80 small eager operations (its summary's means and spectra) compiled
+        # again on every run, ~2 s of a warm `rzeppa simulate`; read back they take ms
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return path
 
 

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import _io, distributed, metrics
+from . import _io, _stored, distributed, metrics
 from .distributed import chunk_threads
 from . import progress as _progress
 from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
@@ -197,7 +197,7 @@ def make_evaluator(spec: ToleranceSpec, params: JointParams, beta, settings, dev
                              f"{len(devices)} devices")
         idx = jax.make_array_from_callback(indices.shape, sharding, lambda s: indices[s])
         kd = jax.device_put(jax.random.key_data(key), replicated)
-        out = _evaluate_batch(*consts, kd, idx)
+        out = _stored.call(_evaluate_batch, *consts, kd, idx)  # a stored trace if on
         return {k: _to_host(v) for k, v in out.items()}
 
     evaluate.n_devices = len(devices)

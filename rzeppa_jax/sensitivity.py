@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import metrics
+from . import _stored, metrics
 from .errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from .params import DEG, JointParams
 from .simulate import SimulationError, SolverSettings, check_beta
@@ -182,8 +182,10 @@ def _run(params, errors, beta, weights, width, settings, *, constant_steps_only=
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     params, errors, settings = jax.tree.map(f64, (params, errors, settings))
     design = Design(params.groove_inclination, params.pressure_angle, f64(beta))
-    (value, (mvec, code, sr, er, steps)), (g_err, g_des) = _value_and_grad(
-        params, errors, design, settings, f64(weights), f64(width))
+    # through a stored trace where the compilation cache is on (_stored: a later run loads
+    # the traced reverse-mode program instead of tracing it, ~45 s)
+    (value, (mvec, code, sr, er, steps)), (g_err, g_des) = _stored.call(
+        _value_and_grad, params, errors, design, settings, f64(weights), f64(width))
     raise_for(code, f"beta = {float(beta) / DEG:.4g} deg", er, sr, steps=int(steps))
     if not bool(jnp.all(jnp.isfinite(mvec))) or not all(
         bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves((g_err, g_des))

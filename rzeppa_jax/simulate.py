@@ -15,6 +15,7 @@ import time
 import equinox as eqx
 import jax
 
+from . import _stored
 from .dynamic import SOLVERS as SOLVERS
 from .dynamic import SolverSettings as SolverSettings
 from .dynamic import initial_state as initial_state
@@ -106,7 +107,9 @@ def simulate(
             result carries its ``result`` code (and the solvers' own) to inspect.
     """
     path = _path(settings)
-    return checked(solve_program(*prepared(params, errors, beta, path)), beta, throw)
+    # through a stored trace where the compilation cache is on (_stored), as the CLI's runs
+    return checked(_stored.call(solve_program, *prepared(params, errors, beta, path)), beta,
+                   throw)
 
 
 def quasistatic(
@@ -133,11 +136,13 @@ def quasistatic(
 
 def timed_simulate(params, errors, beta, settings):
     """simulate() plus wall times: (result, compile_s, run_s).  The program is lowered and
-    compiled ahead of time (compile_s; a cache hit if this process compiled it before), then
-    run once (run_s)."""
+    compiled ahead of time (compile_s; a cache hit if this process compiled it before; with
+    the compilation cache on, its trace is stored too, ``_stored``: a later run loads it
+    instead of tracing), then run once (run_s)."""
     args = prepared(params, errors, beta, _path(settings))
     t0 = time.perf_counter()
-    compiled = solve_program.lower(*args).compile()
+    compiled = _stored.compiled(solve_program, args,  # a bar is a host callback: not stored
+                                store=not getattr(args[-1], "progress", False))
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = jax.block_until_ready(compiled(*args))

@@ -28,6 +28,7 @@ rz.enable_compile_cache(os.environ.get("RZEPPA_TEST_CACHE")
 # and, as on the command line, equinox's run-time checks as NaN poisoning instead of host
 # callbacks, so that every program is storable there (rzeppa_jax/_cache.py)
 rz.use_storable_checks()
+from rzeppa_jax import _stored as rz_stored  # noqa: E402
 from rzeppa_jax import metrics  # noqa: E402
 
 # Each compiled XLA CPU program holds three memory maps per kernel (~16,000 for one of our
@@ -65,6 +66,7 @@ def _bounded_memory_maps():
         import gc
 
         jax.clear_caches()
+        rz_stored.clear()  # the programs of stored traces this process keeps (_stored.call)
         gc.collect()
 
 

@@ -7,16 +7,23 @@ import numpy as np
 import pytest
 
 import rzeppa_jax as rz
-from rzeppa_jax import cli, config
+from rzeppa_jax import _stored, cli, config
 from rzeppa_jax.limits import CONTACT_NAMES
 
 
-def test_simulate_writes_summary_and_figure(tmp_path, runs):
+def test_simulate_writes_summary_and_figure(tmp_path, runs, monkeypatch):
     runs("ideal", 0.0)  # compiled program shared with the physics tests
     cfg = tmp_path / "study.toml"
     cfg.write_text("[joint]\narticulation_deg = 0.0\n[errors]\ncase = \"ideal\"\n")
     out = tmp_path / "out"
+    programs, compiled = [], _stored.compiled
+    monkeypatch.setattr(_stored, "compiled",
+                        lambda *a, **k: programs.append(compiled(*a, **k)) or programs[-1])
     assert cli.main(["simulate", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    # the run loaded the trace that the fixture's simulate() stored (the suite's compilation
+    # cache is on): a second run of the command traces nothing (tests/test_stored.py: the
+    # same numbers to the bit)
+    assert [p.source for p in programs] == ["loaded"]
     s = json.loads((out / "summary.json").read_text())
     for key in [
         "beta_deg", "ripple_peak_to_peak", "ripple_harmonics", "omega_out_mean_rpm",

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .. import _io, distributed, metrics
+from .. import _io, _stored, distributed, metrics
 from ..errors import FIELDS, N_BALLS, Errors, errors_from_flat, errors_to_flat
 from ..kinematics import make_model
 from ..quasistatic import QuasiStaticSettings
@@ -260,8 +260,8 @@ class SampleEvaluator:
             part = e_p[i:i + chunk]
             # each process builds only its own shard (the same numbers everywhere)
             e = jax.make_array_from_callback(part.shape, self.sharding, lambda s: part[s])
-            return tuple(_to_host(x) for x in _batch_value_and_grad(self.params, b,
-                                                                    self.settings, e, w))
+            return tuple(_to_host(x) for x in _stored.call(  # a stored trace if on
+                _batch_value_and_grad, self.params, b, self.settings, e, w))
 
         ys, gs, oks, ms = zip(*distributed.side_by_side(run, range(0, n_pad, chunk),
                                                         self.threads))
