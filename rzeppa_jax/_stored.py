@@ -167,12 +167,15 @@ def _read(path: Path):
 
 
 def _write(path: Path, exported, skeleton) -> None:
+    blob = pickle.dumps({"format": FORMAT, "exported": bytes(exported.serialize()),
+                         "skeleton": skeleton})
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.{os.getpid()}.part")
-    with open(tmp, "wb") as f:
-        pickle.dump({"format": FORMAT, "exported": bytes(exported.serialize()),
-                     "skeleton": skeleton}, f)
-    tmp.replace(path)
+    try:
+        tmp.write_bytes(blob)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 _PROGRAMS: dict = {}  # this process's programs by key (as jit keeps its own in memory)
@@ -217,7 +220,7 @@ def compiled(fn, args: tuple, directory: Path | None = None, store: bool = True)
     source = "loaded"
     try:
         exported, skeleton = _read(path)
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):  # not stored yet (or no folder: below)
         exported = None
     except Exception as e:  # unreadable: another format or a cut file; export it again
         warnings.warn(f"stored program {path.name} unreadable ({type(e).__name__}: {e}); "
@@ -227,11 +230,21 @@ def compiled(fn, args: tuple, directory: Path | None = None, store: bool = True)
         source = "stored"
         try:
             exported, skeleton = _export(fn, args)
-            _write(path, exported, skeleton)
-        except Exception as e:  # a program jax.export cannot serialize: trace as before
+        except Exception as e:  # a program jax.export cannot export: trace as before
             warnings.warn(f"program not stored ({type(e).__name__}: {e})", stacklevel=2)
             return _plain(fn, args)
-    program = jax.jit(exported.call).lower(*dyn).compile()
+        try:
+            _write(path, exported, skeleton)
+        except Exception as e:  # not serializable, or the folder not writable: used, not kept
+            warnings.warn(f"program not stored in {where} ({type(e).__name__}: {e})",
+                          stacklevel=2)
+            source = "traced"
+    try:
+        program = jax.jit(exported.call).lower(*dyn).compile()
+    except Exception as e:  # never a failed run for the want of a stored trace
+        warnings.warn(f"stored program {path.name} not usable here ({type(e).__name__}: "
+                      f"{e}); tracing it", stacklevel=2)
+        return _plain(fn, args)
     return _Program(program, skeleton, source)
 
 

@@ -129,3 +129,19 @@ def test_inside_another_trace_the_function_is_traced_into_it():
 
     assert float(jax.jit(f)(jnp.asarray(0.2))) == pytest.approx(0.2, rel=1e-15)
     assert seen == [None]
+
+
+def test_a_folder_that_cannot_be_written_still_runs_the_program(tmp_path):
+    """The store is an optimisation: a folder that cannot be written (here a file stands
+    where the folder would be) gives a warning naming it and the traced program's numbers."""
+    blocked = tmp_path / "not_a_folder"
+    blocked.write_text("")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        program = _stored.compiled(PROGRAM, _args(), directory=blocked)
+    assert [str(w.message)[:len("program not stored in")] for w in caught] == [
+        "program not stored in"]  # one warning, naming the folder
+    assert str(blocked) in str(caught[0].message)
+    assert program.source == "traced"
+    assert _bitwise_equal(program(*_args()), PROGRAM(*_args()))
+    assert blocked.read_text() == ""  # and nothing written over what was there
