@@ -1,10 +1,10 @@
 """Several cooperating processes for Monte Carlo and allocation, through ``jax.distributed``.
 
 Every process runs the same command; after ``initialize`` JAX's ``jax.devices()`` spans the
-devices of all of them, the Monte Carlo chunk is laid out over that global mesh (each process
-builds and evaluates only its own shard, ``jax.make_array_from_callback``), the per-sample
-results are gathered to every process (``process_allgather``), and process 0 alone writes
-files.  On the CPU the cross-process collectives are Gloo's (TCP), which JAX ships.
+devices of all of them.  Each process evaluates its own contiguous block of every chunk on
+its own devices, with a program of its own (``local_share``), the per-sample results are
+gathered to every process (``process_allgather``), and process 0 alone writes files.  On the
+CPU the cross-process collectives are Gloo's (TCP), which JAX ships.
 
 Where the processes learn who they are, first found wins:
 
@@ -220,6 +220,26 @@ def side_by_side(fn, items, threads: int) -> list:
 
     with ThreadPoolExecutor(threads) as pool:
         return list(pool.map(fn, items))
+
+
+def local_share(devices) -> tuple[list, int, int]:
+    """(this process's devices among ``devices``, its rank among their processes, how many
+    processes): each process solves a contiguous block of each chunk (``block``) on its own
+    devices, in a program without collectives, and the blocks are gathered after it.  One
+    program over the global mesh instead kept the joints of every process in one vmapped
+    while loop, whose predicate was then all-reduced over Gloo at every iteration: measured,
+    a chunk of 16 every 1.0 s on two processes against 0.09-0.18 s on one."""
+    import jax
+
+    me = jax.process_index()
+    procs = sorted({d.process_index for d in devices})
+    return [d for d in devices if d.process_index == me], procs.index(me), len(procs)
+
+
+def block(x, rank: int, n: int):
+    """The rank-th of n equal contiguous blocks of x along its first axis."""
+    m = x.shape[0] // n
+    return x[rank * m:(rank + 1) * m]
 
 
 def chunk_threads(params, settings, devices=None) -> int:

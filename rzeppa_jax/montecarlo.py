@@ -184,7 +184,8 @@ def make_evaluator(spec: ToleranceSpec, params: JointParams, beta, settings, dev
     """(key, global sample indices of one chunk) -> per-sample metrics and the standard
     samples xi (host arrays), the chunk partitioned over ``devices`` (default: all)."""
     devices = jax.devices() if devices is None else list(devices)
-    mesh = Mesh(np.asarray(devices), ("batch",))
+    local, rank, n_proc = distributed.local_share(devices)  # this process's block, its devices
+    mesh = Mesh(np.asarray(local), ("batch",))
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
     replicated = NamedSharding(mesh, PartitionSpec())
     as_array = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
@@ -195,7 +196,7 @@ def make_evaluator(spec: ToleranceSpec, params: JointParams, beta, settings, dev
         if indices.size % len(devices):
             raise ValueError(f"a chunk of {indices.size} samples does not split over "
                              f"{len(devices)} devices")
-        idx = jax.make_array_from_callback(indices.shape, sharding, lambda s: indices[s])
+        idx = jax.device_put(distributed.block(indices, rank, n_proc), sharding)
         kd = jax.device_put(jax.random.key_data(key), replicated)
         out = _stored.call(_evaluate_batch, *consts, kd, idx)  # a stored trace if on
         return {k: _to_host(v) for k, v in out.items()}

@@ -212,10 +212,10 @@ class SampleEvaluator:
         devices = jax.devices() if devices is None else list(devices)
         self.n_devices = len(devices)
         self.chunk = int(math.ceil(chunk_size / self.n_devices) * self.n_devices)
-        mesh = Mesh(np.asarray(devices), ("batch",))
+        local, self.rank, self.n_proc = distributed.local_share(devices)
+        mesh = Mesh(np.asarray(local), ("batch",))  # this process's devices: its own block
         self.sharding = NamedSharding(mesh, PartitionSpec("batch"))
-        # traced, not baked in: one compiled program for every angle and joint; replicated
-        # over the mesh (on several processes every input must be a global array)
+        # traced, not baked in: one compiled program for every angle and joint
         self.replicated = NamedSharding(mesh, PartitionSpec())
         self.params, self.settings = jax.device_put(
             jax.tree.map(as_array, (params, settings)), self.replicated)
@@ -257,9 +257,9 @@ class SampleEvaluator:
         b, w = jax.device_put((jnp.asarray(beta, jnp.float64),
                                jnp.asarray(metric_weights(self.metric))), self.replicated)
         def run(i):  # the padding (copies of the first) is dropped below
-            part = e_p[i:i + chunk]
-            # each process builds only its own shard (the same numbers everywhere)
-            e = jax.make_array_from_callback(part.shape, self.sharding, lambda s: part[s])
+            # each process solves only its own block (the same numbers everywhere)
+            e = jax.device_put(distributed.block(e_p[i:i + chunk], self.rank, self.n_proc),
+                               self.sharding)
             return tuple(_to_host(x) for x in _stored.call(  # a stored trace if on
                 _batch_value_and_grad, self.params, b, self.settings, e, w))
 
