@@ -39,6 +39,7 @@ from rzeppa_jax import montecarlo as mc
 from rzeppa_jax import qs_sweep
 from rzeppa_jax.kinematics import make_model
 from rzeppa_jax.quasistatic import _newton_atol
+from _timing import alternate  # experiments/_timing.py (run as a script)
 
 POPULATIONS = {
     "paper": lambda: mc.ToleranceSpec.paper(),
@@ -97,12 +98,7 @@ def main():
     for name, (_, _, p) in out.items():
         lanes = np.asarray(p.lanes)
         print(f"  {name}: Newton passes per lane and angle {lanes.mean():.2f}")
-    times = {k: [] for k in programs}
-    for _ in range(args.repeats):
-        for k, f in programs.items():
-            t = time.perf_counter()
-            jax.block_until_ready(f(xi))
-            times[k].append(time.perf_counter() - t)
+    times = alternate(programs, xi, repeats=args.repeats)
     for k, ts in times.items():
         print(f"  {k}: min {min(ts):.4f} s, median {np.median(ts):.4f} s: "
               f"{60 * args.chunk / np.median(ts):.0f} samples/min at the median")

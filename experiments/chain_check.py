@@ -21,6 +21,7 @@ import rzeppa_jax as rz
 from rzeppa_jax import montecarlo as mc
 from rzeppa_jax.contact import ClearanceContact
 from rzeppa_jax.kinematics import make_model
+from _timing import alternate  # experiments/_timing.py (run as a script)
 
 
 def main():
@@ -54,12 +55,7 @@ def main():
     diff = (np.abs(r0 - r1).max(axis=1) / np.ptp(r0, axis=1))[both]
     print(f"converged {int(np.sum(ok0))} / {int(np.sum(ok1))} of {args.chunk}; largest |r "
           f"difference| / peak-to-peak where both converged {diff.max() if diff.size else 0:.2e}")
-    times = {k: [] for k in programs}
-    for _ in range(args.repeats):
-        for k, f in programs.items():
-            t = time.perf_counter()
-            jax.block_until_ready(f(xi))
-            times[k].append(time.perf_counter() - t)
+    times = alternate(programs, xi, repeats=args.repeats)
     ratio = np.array(times["checked"]) / np.array(times["unchecked"])
     print(", ".join(f"{k} median {np.median(v):.2f} s" for k, v in times.items())
           + f"; checked / unchecked median {np.median(ratio):.3f} (quartiles "

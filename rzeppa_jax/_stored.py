@@ -131,14 +131,14 @@ class _Program:
     """The compiled exported program, called with the original arguments."""
 
     def __init__(self, compiled, skeleton, source: str):
-        self._compiled, self._skeleton, self.source = compiled, skeleton, source
+        self._compiled, self.source = compiled, source
+        self._slots, self._treedef = jax.tree.flatten(skeleton)  # once, not every call
 
     def __call__(self, *args):
         dyn = [x for x in jax.tree.leaves(args) if eqx.is_array(x)]
         out = iter(self._compiled(*dyn))
-        slots, treedef = jax.tree.flatten(self._skeleton)
-        return jax.tree.unflatten(treedef, [
-            next(out) if isinstance(s, jax.ShapeDtypeStruct) else s for s in slots])
+        return jax.tree.unflatten(self._treedef, [
+            next(out) if isinstance(s, jax.ShapeDtypeStruct) else s for s in self._slots])
 
 
 def _export(fn, args):

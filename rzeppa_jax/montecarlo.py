@@ -12,10 +12,9 @@ devices.  (``shard_map``, where every device would run its own loops without wai
 others' slowest sample, fails inside lineax's linear solves, lineax issue #185; with jit
 partitioning the devices agree on each Newton iteration count, which costs little because a
 chunk's samples take similar iteration counts.)  On several hosts the same code
-runs after ``jax.distributed.initialize()``: ``jax.devices()`` then spans every host, the
-index array is built with ``jax.make_array_from_callback`` (each process creates only its
-addressable shards) and the per-sample metrics are gathered with ``process_allgather``; only
-process 0 should write files.
+runs after ``jax.distributed.initialize()``: each process solves its own contiguous block
+of every chunk on its own devices (``distributed.local_share``), the per-sample metrics are
+gathered with ``process_allgather``, and only process 0 writes files.
 """
 
 from __future__ import annotations
