@@ -20,11 +20,21 @@ the sensitivity and allocation refuse a non-finite gradient, a Monte Carlo sampl
 counts as failed).  The command line and the test suite call it; a library user who wants
 stored programs calls it too.  One callback remains by choice: diffrax's progress bar
 (``with_progress``), which the command line therefore shows only with the cache off.
+
+Several processes (``share_programs_across_processes``): on the GPU, JAX keys a program
+without the ids of the devices it runs on, so every process of a multi-process run loads the
+program one of them compiled; on the CPU it keeps them (the compile options' device
+assignment and the devices' topology), and process 1 of two, whose device has another id,
+compiled every program again: 1.5-3 minutes of a two-process allocation on this machine.
+The same program compiled for device 0 runs on any CPU device (JAX loads it with the
+loading process's own compile options, as it does on the GPU; measured, the result is the
+same to the bit), so on the CPU the key is made the GPU's way.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 import warnings
 from pathlib import Path
 
@@ -60,6 +70,7 @@ def enable_compile_cache(directory: str | Path | None = None) -> Path | None:
                       f"{ENV} to a writable folder or to 'off'", stacklevel=2)
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
+    share_programs_across_processes()
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
         # every program, not only those compiling for over a second (JAX's default): a
         # command's ~80 small eager operations (its summary's means and spectra) compiled
@@ -84,3 +95,71 @@ def use_storable_checks(environ=None) -> bool:
         return False
     eqx_errors.EQX_ON_ERROR = "nan"  # read when each check is traced
     return True
+
+
+_SHARED = {}  # JAX's key functions as they were, once replaced (idempotent)
+
+
+def share_programs_across_processes() -> bool:
+    """Key CPU programs in JAX's persistent cache without the ids of their devices (the
+    device assignment of the compile options reduced to its shape, the topology to the
+    devices' kind and the host's processor), as JAX does for GPUs, so that a program
+    compiled by one process (or by a one-process run) loads in every process of a
+    multi-process run.  Other platforms' keys are unchanged.  A JAX whose private key
+    functions look otherwise is left alone (the processes then compile their own programs,
+    as before).  Returns whether CPU keys are shared."""
+    if _SHARED:
+        return True
+    try:
+        from jax._src import cache_key
+    except ImportError:
+        return False
+    names = ("get", "_hash_serialized_compile_options", "_hash_accelerator_config",
+             "_hash_devices", "_hash_string")
+    if not all(callable(getattr(cache_key, n, None)) for n in names):
+        return False
+    get, options, accelerators = (cache_key.get, cache_key._hash_serialized_compile_options,
+                                  cache_key._hash_accelerator_config)
+    cpu = threading.local()
+
+    def keyed(module, devices, compile_options, backend, *args, **kwargs):
+        cpu.on = getattr(backend, "platform", None) == "cpu"
+        try:
+            return get(module, devices, compile_options, backend, *args, **kwargs)
+        finally:
+            cpu.on = False
+
+    def compile_options_hash(hash_obj, compile_options_obj, strip_device_assignment=False):
+        strip = strip_device_assignment or getattr(cpu, "on", False)
+        return options(hash_obj, compile_options_obj, strip_device_assignment=strip)
+
+    def accelerator_hash(hash_obj, devices):
+        if not getattr(cpu, "on", False):
+            return accelerators(hash_obj, devices)
+        cache_key._hash_devices(hash_obj, devices)  # each device's kind, not its id
+        cache_key._hash_string(hash_obj, _processor())
+
+    _SHARED.update(get=get, options=options, accelerators=accelerators)
+    cache_key.get = keyed
+    cache_key._hash_serialized_compile_options = compile_options_hash
+    cache_key._hash_accelerator_config = accelerator_hash
+    return True
+
+
+def _processor() -> str:
+    """The host processor's model and instruction set extensions (a compiled CPU program
+    uses them): /proc/cpuinfo's first "model name" and "flags", else ``platform``'s."""
+    import platform
+
+    fields = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                name, _, value = line.partition(":")
+                fields.setdefault(name.strip(), value.strip())
+                if "model name" in fields and "flags" in fields:
+                    break
+    except OSError:
+        pass
+    return "|".join((platform.machine(), fields.get("model name", platform.processor()),
+                     fields.get("flags", "")))

@@ -427,8 +427,8 @@ def monte_carlo(
         spec: tolerances.  seed: the run's PRNG seed (sample i uses fold_in(key(seed), i)).
         beta: articulation angle [rad].  settings: ``QuasiStaticSettings`` (default, fast) or
             ``SolverSettings`` (time integration).
-        chunk_size: samples per evaluation (rounded up to a multiple of the device count);
-            memory grows linearly with it.
+        chunk_size: samples per evaluation in each process (rounded up to a multiple of its
+            device count); memory grows linearly with it.
         target: irregularity threshold (dimensionless, for ``metric``) for the fraction above.
         out_dir: if given, each chunk is saved there as it completes (atomically), with a
             manifest; ``resume=True`` reuses the chunks already there (the manifest must match).
@@ -447,8 +447,10 @@ def monte_carlo(
     settings = QuasiStaticSettings() if settings is None else settings
     check_beta(beta, params)
     devices = jax.devices() if devices is None else list(devices)
-    nd = len(devices)
-    chunk = int(math.ceil(chunk_size / nd) * nd)
+    local, _, n_proc = distributed.local_share(devices)
+    # chunk_size samples a process: every process solves its block with the program of a
+    # one-process run, compiled once for all of them (_cache), not each its own
+    chunk = int(math.ceil(chunk_size / len(local)) * len(local)) * n_proc
     n_chunks = int(math.ceil(n / chunk))
     key = jax.random.key(seed)
     manifest = _manifest(spec, n, seed, beta, chunk, params, settings)
@@ -473,7 +475,7 @@ def monte_carlo(
         "complete": done == n,
         "n_failed": int(np.sum(~ok)),
         "n_retried": int(np.sum(retried)),
-        "devices": nd,
+        "devices": len(devices),
         "processes": jax.process_count(),
         "chunk_size": chunk,
         "statistics": statistics(y, target, seed=seed) if np.any(ok) else None,

@@ -497,27 +497,27 @@ def test_cli_allocate_rejects_bad_input(tmp_path):
 
 
 @pytest.mark.xdist_group("allocation")
-@pytest.mark.slow  # stage 2: two processes compile the allocation's program (11 min, 2026-12-21)
+# default suite (issue 22 asks it there): each process solves its own block of 4 joints with
+# the one-process run's program, loaded, not compiled again (the keys of the compilation cache
+# are shared across processes, rzeppa_jax._cache)
 def test_two_processes_allocate_what_one_process_allocates(tmp_path):
     """Issue 22: `rzeppa allocate` as two cooperating processes (jax.distributed, Gloo over
-    localhost; each evaluates half of every chunk) ends where one process ends: the same
-    iterations, tolerances, cost and fresh check.  Bound 1e-9 relative: each sample's value
-    and gradient agree to ~1e-13 (each process's batch holds half the samples, so vectorised
-    loops may round differently in the last bits; the Monte Carlo test measures it), and three
-    Adam steps, smooth in their inputs away from a change of the percentile's order
-    statistic, carry that over with a gain of the problem's conditioning (cost curvatures
-    within ~1e3 of each other), not more; process 0 alone writes the files."""
+    localhost; each solves its own block of 4 joints of every chunk of 8) ends where one
+    process ends, to the bit: the same iterations, tolerances, cost and fresh check.  Each
+    block is solved by the one-process run's program (the same batch of 4, the same joints
+    side by side in it) and everything after the solves (the percentiles, their gradients,
+    the Adam steps) is the same arithmetic on the same numbers, so nothing may differ; process
+    0 alone writes the files."""
     import json
     import os
     import socket
     import subprocess
 
     # three Adam steps, 12 samples and 20 fresh joints (17 are the fewest whose P80 interval
-    # has an upper end): the claim is that the two runs agree
-    # step for step, which three steps test as six did, at half the model evaluations of the
-    # three runs; 12 samples (3 chunks of 4, each split over the two processes) are the
-    # fewest above the 11 that bound P80 with 90 % confidence (samples_needed), where 16
-    # cost a chunk more per evaluation (CI's time)
+    # has an upper end): the claim is that the two runs agree step for step, which three
+    # steps test as six did; 12 samples (3 blocks of 4, the third process 0's beside a
+    # padding one of process 1) are the fewest above the 11 that bound P80 with 90 %
+    # confidence (samples_needed), where 16 cost a block more per evaluation (CI's time)
     args = ["allocate", "--target", "0.1", "--percentile", "80", "--beta", "15", "--samples",
             "12", "--confidence", "0.9", "--verify-samples", "20", "--max-iter", "3",
             "--quiet", "--no-report"]
@@ -537,14 +537,10 @@ def test_two_processes_allocate_what_one_process_allocates(tmp_path):
     two = json.loads((tmp_path / "two" / "allocation.json").read_text())
     for key in ("iterations", "returned_iteration", "model_evaluations", "stopping"):
         assert two[key] == one[key], key
-    np.testing.assert_allclose([r["tolerance"] for r in two["tolerances"]],
-                               [r["tolerance"] for r in one["tolerances"]], rtol=1e-9)
-    np.testing.assert_allclose(two["cost"], one["cost"], rtol=1e-9)
-    np.testing.assert_allclose(two["constraint_pct"]["15"], one["constraint_pct"]["15"],
-                               rtol=1e-9)
-    v1, v2 = one["verification"][0], two["verification"][0]
-    assert (v2["n"], v2["n_failed"], v2["holds"]) == (v1["n"], v1["n_failed"], v1["holds"])
-    np.testing.assert_allclose(v2["percentile_pct"], v1["percentile_pct"], rtol=1e-9)
+    assert [r["tolerance"] for r in two["tolerances"]] == [
+        r["tolerance"] for r in one["tolerances"]]
+    assert (two["cost"], two["constraint_pct"]) == (one["cost"], one["constraint_pct"])
+    assert two["verification"] == one["verification"]
     # one set of files: process 1 wrote none of its own (the checkpoint is process 0's)
     assert sorted(p.name for p in (tmp_path / "two").iterdir()) == sorted(
         p.name for p in (tmp_path / "one").iterdir())

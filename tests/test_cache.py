@@ -91,3 +91,54 @@ def test_vector_field_is_traced_once_for_every_call_site(monkeypatch):
     state.vector_field(0.5, z, model)
     # same signature (a float64 angle, the same shapes): the trace is reused, whatever angle
     assert len(calls) == traced
+
+
+SHARED = textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    import rzeppa_jax as rz
+    rz.enable_compile_cache(sys.argv[1])
+    import jax, jax.numpy as jnp
+    import jax.monitoring as mon
+    events = []
+    mon.register_event_listener(lambda e, **kw: events.append(e))
+
+    def f(x):
+        return jnp.sin(x) @ jnp.cos(x).T + x.sum()
+
+    x = np.arange(12.0).reshape(3, 4)
+    out = []
+    for d in jax.devices():  # the same program for device 0, then for device 1
+        before = len(events)
+        y = jax.jit(f).lower(jax.device_put(x, d)).compile()(jax.device_put(x, d))
+        out.append({"device": d.id, "on": [e.id for e in y.devices()],
+                    "hit": "/jax/compilation_cache/cache_hits" in events[before:],
+                    "y": np.asarray(y).tolist()})
+    print(json.dumps({"runs": out, "ref": (np.sin(x) @ np.cos(x).T + x.sum()).tolist()}))
+""")
+
+
+def test_a_cpu_program_compiled_for_one_device_loads_for_another(tmp_path):
+    """Several processes share compiled programs on the CPU (``share_programs_across_
+    processes``): a program compiled for device 0 is a cache hit for device 1 (process 1 of
+    a two-process run has such a device) and runs there with the same numbers.  Two host
+    devices in one fresh process stand for the two processes (their devices differ only in
+    id, which is all the key looked at).  Without the shared key the second compile misses."""
+    import os
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env.pop("RZEPPA_CACHE_DIR", None)
+    out = subprocess.run([sys.executable, "-c", SHARED, str(tmp_path / "cache")], env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    first, second = r["runs"]
+    assert (first["device"], second["device"]) == (0, 1)
+    assert second["on"] == [1]  # loaded for device 1 and run there, not on device 0
+    assert (first["hit"], second["hit"]) == (False, True)
+    # the same executable on both devices: the same bits; against numpy, round-off of a
+    # 4-term dot product of O(1) terms plus a sum of 66 (a few ulp of ~70)
+    assert second["y"] == first["y"]
+    import numpy as np
+
+    np.testing.assert_allclose(second["y"], r["ref"], rtol=1e-14)

@@ -551,8 +551,8 @@ def test_linear_check_matches_finite_differences(tmp_path):
 
 # ----------------------------------------------------------------------------- processes
 # Issue 22: `rzeppa montecarlo` as two cooperating processes (jax.distributed, Gloo over
-# localhost), against one process.  64 samples in chunks of 4 (2 per process): 16 chunks, so
-# that a kill lands midway.
+# localhost), against one process.  64 samples, 4 a process: 8 chunks of 8, so that a kill
+# lands midway.
 N_PROC = 64
 
 
@@ -590,30 +590,26 @@ def two_process_run(tmp_path_factory):
     return out
 
 
-# default suite (issue 22 asks it there): the two processes compile their chunk program
-# side by side, 47 s cold for this test and 36 s for the next one (2026-12-21, empty cache)
+# default suite (issue 22 asks it there): both processes load the one-process chunk program
+# (the keys of the compilation cache are shared across processes, rzeppa_jax._cache)
 def test_two_processes_give_one_processs_numbers(two_process_run, spec, params, mc_reference):
-    """Two processes (one CPU device each, one global mesh) give each sample's metrics of one
-    process: the errors depend only on (seed, index), bit for bit, and each solve only on its
-    own errors, to 1e-12 of its peak-to-peak (each process's batch holds 2 samples, not 4, so
-    vectorised loops may round differently in the last bits; the forced-two-device test
-    measured 1.6e-13); the statistics are the same numbers to the same bound."""
+    """Two processes (one CPU device each) give each sample's metrics of one process, bit
+    for bit: the errors depend only on (seed, index), and each process solves its block of 4
+    with the one-process run's program (the same batch shape, the same samples side by side
+    in it: vectorised loops round alike); the statistics are then the same numbers."""
     z = np.load(two_process_run / "samples.npz")
     summary = json.loads((two_process_run / "montecarlo.json").read_text())
     assert summary["n"] == N_PROC and summary["n_failed"] == 0 and summary["devices"] == 2
     one = mc.monte_carlo(spec, N_PROC, SEED, BETA, params, chunk_size=CHUNK)  # 1 process
     np.testing.assert_array_equal(one.xi[:8], mc_reference.xi)  # the same 8 first samples
     np.testing.assert_array_equal(z["xi"], one.xi)
-    scale = one.samples["peak_to_peak"] * 100.0
     for name in mc.METRICS:
-        diff = np.abs(z[f"{name}_pct"] - one.samples[name] * 100.0)
-        assert np.all(diff <= 1e-12 * scale), (name, np.max(diff / scale))
+        np.testing.assert_array_equal(z[f"{name}_pct"], one.samples[name] * 100.0, name)
     stats = mc.statistics(np.where(one.ok, one.samples["peak_to_peak"] * 100, np.inf), None,
                           seed=SEED)
     for k, v in stats["percentiles"].items():
         got = summary["statistics"]["percentiles"][k]
-        np.testing.assert_allclose(got["value"], v["value"], rtol=1e-12, err_msg=k)
-        np.testing.assert_allclose(got["ci"], v["ci"], rtol=1e-12, err_msg=k)
+        assert (got["value"], got["ci"]) == (v["value"], list(v["ci"])), k
 
 
 def test_a_killed_process_stops_the_other_with_a_message_and_resume_completes(
@@ -639,7 +635,7 @@ def test_a_killed_process_stops_the_other_with_a_message_and_resume_completes(
     assert "another process stopped" in lines[0] and "--resume" in lines[0], lines[0]
     assert "Traceback" not in err and "Check failure" not in err, err[-3000:]
     done = sorted(chunks.glob("chunk_*.npz"))
-    assert 2 <= len(done) < N_PROC // CHUNK, len(done)  # killed midway, not after the end
+    assert 2 <= len(done) < N_PROC // (2 * CHUNK), len(done)  # midway, not after the end
     assert not (out / "montecarlo.json").exists()
     for rc, e in _finish(_processes(out, "--resume")):
         assert rc == 0, e[-3000:]

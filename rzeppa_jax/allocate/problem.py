@@ -196,12 +196,12 @@ class EvaluationStore:
 
 class SampleEvaluator:
     """Per-sample metric and gradient w.r.t. the 30 half-widths for standard samples xi,
-    in device-sharded chunks of ``chunk_size`` (4).  On the batched quasi-static engine (the
-    default) the chunk is solved forward and differentiated at its roots (``rates_at_roots``:
-    measured, 87 s to trace and compile against 417 s for reverse mode through the per-joint
-    sweep, experiments/alloc_gradient.py); the clearance model's chunk is solved joint by joint
-    and differentiated at its roots the same way.
-    One compiled program serves the optimisation, the bound checks and the verification."""
+    in device-sharded chunks of ``chunk_size`` (4) a process.  On the batched quasi-static
+    engine (the default) the chunk is solved forward and differentiated at its roots
+    (``rates_at_roots``: 87 s to trace and compile against 417 s for reverse mode through the
+    per-joint sweep, experiments/alloc_gradient.py); the clearance model's chunk is solved
+    joint by joint and differentiated at its roots the same way.  One compiled program
+    serves the optimisation, the bound checks and the verification."""
 
     def __init__(self, params, settings, metric: str, chunk_size: int = 4, devices=None,
                  store: EvaluationStore | None = None):
@@ -211,8 +211,9 @@ class SampleEvaluator:
         self.metric = metric
         devices = jax.devices() if devices is None else list(devices)
         self.n_devices = len(devices)
-        self.chunk = int(math.ceil(chunk_size / self.n_devices) * self.n_devices)
         local, self.rank, self.n_proc = distributed.local_share(devices)
+        # chunk_size joints a process: the one-process run's program, compiled once (_cache)
+        self.chunk = int(math.ceil(chunk_size / len(local)) * len(local)) * self.n_proc
         mesh = Mesh(np.asarray(local), ("batch",))  # this process's devices: its own block
         self.sharding = NamedSharding(mesh, PartitionSpec("batch"))
         # traced, not baked in: one compiled program for every angle and joint
