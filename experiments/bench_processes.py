@@ -6,7 +6,8 @@ Gloo over localhost), in the same run, on this machine.
 Each configuration runs `rzeppa montecarlo` once; the throughput after compile is read off
 the times at which process 0 wrote the chunk files (one per chunk, written as it completes):
 the median interval between two consecutive chunks, the first chunk (which compiles) left
-out, gives the samples per minute.  The wall time of the whole command (start-up, join,
+out, gives the samples per minute.  ``--chunk`` is per process (each process solves that many
+joints of every chunk with the one-process run's program).  The wall time of the whole command (start-up, join,
 compile) is printed too.  On one 2-core machine the processes share the same cores, so this measures the overhead of
 cooperating (start-up, the join, one all-gather per chunk), not a speed-up: the speed-up of
 N machines is at most N times one machine's rate, less that overhead.
@@ -60,14 +61,15 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=2)
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        # an empty compilation cache: both configurations compile (the timing is after it)
+        # an empty compilation cache: the one-process run compiles, the N processes load its
+        # program (the rate is timed after the first chunk either way)
         env = dict(os.environ, RZEPPA_CACHE_DIR=os.path.join(tmp, "cache"))
         rates = {}
         for k in (1, a.processes):
             wall, per_chunk = run(a.n, a.chunk, k, Path(tmp) / f"p{k}", env)
-            rates[k] = a.chunk / per_chunk * 60.0
+            rates[k] = a.chunk * k / per_chunk * 60.0  # --chunk-size is per process
             print(f"{k} process(es): {a.n} samples in {wall:.1f} s wall (compile included); "
-                  f"after compile a chunk of {a.chunk} every {per_chunk:.3f} s (median): "
+                  f"after compile a chunk of {a.chunk * k} every {per_chunk:.3f} s (median): "
                   f"{rates[k]:.0f} samples/min", flush=True)
         for k in rates:
             if k != 1:

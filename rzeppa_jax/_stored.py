@@ -15,8 +15,11 @@ equinox, diffrax, optimistix, lineax and numpy; float64 and equinox's error mode
 arguments' structure with their static values, every non-array leaf's ``repr`` and every
 array's shape and dtype.  A stale entry is therefore never used.  What the key cannot see is
 not stored (the call is traced as before): a function or an argument type from outside the
-package (a user's own contact model, whose source may change), or a static value whose
-``repr`` is not stable across processes (an object shown by its address).
+package (a user's own contact model, whose source may change), a static value whose
+``repr`` is not stable across processes (an object shown by its address), or arguments on
+several devices (a sharded program).  Arguments on one device are stored whichever device it
+is: each process of a multi-process run solves its own block on its own device, and they all
+load the one-process run's program (``_cache.share_programs_across_processes``).
 
 The programs live in ``<compilation cache>/traced/`` (only where the compilation cache is on:
 ``RZEPPA_CACHE_DIR``), one pickle each, written atomically; a file that cannot be read is
@@ -92,15 +95,19 @@ def key(fn, args) -> str | None:
     fixes the trace (see the module docstring)."""
     module = getattr(fn, "__module__", "") or ""
     name = getattr(fn, "__qualname__", None)
-    if (not module.startswith("rzeppa_jax") or name is None or jax.device_count() != 1
-            or not _modules_known(args)):
-        return None  # (several devices: a sharded program, not stored)
+    if not module.startswith("rzeppa_jax") or name is None or not _modules_known(args):
+        return None
     leaves, treedef = jax.tree.flatten(args)
     parts = [code_stamp(), module, name, str(treedef),
              str(jax.config.jax_enable_x64), _error_mode()]
+    devices = set()
     for x in leaves:
         if isinstance(x, jax.core.Tracer):
             return None  # inside another trace (jit, vmap, grad): that trace holds this one
+        if isinstance(x, jax.Array):
+            devices |= x.sharding.device_set
+            if len(devices) > 1:
+                return None  # a program over several devices (sharded): not stored
         if eqx.is_array(x):
             parts.append(f"{x.shape}{x.dtype}{getattr(x, 'weak_type', False)}")
         else:

@@ -496,51 +496,112 @@ def test_cli_allocate_rejects_bad_input(tmp_path):
                  "--out", str(tmp_path / "d")]) == 2
 
 
-@pytest.mark.xdist_group("allocation")
-# default suite (issue 22 asks it there): each process solves its own block of 4 joints with
-# the one-process run's program, loaded, not compiled again (the keys of the compilation cache
-# are shared across processes, rzeppa_jax._cache)
-def test_two_processes_allocate_what_one_process_allocates(tmp_path):
-    """Issue 22: `rzeppa allocate` as two cooperating processes (jax.distributed, Gloo over
-    localhost; each solves its own block of 4 joints of every chunk of 8) ends where one
-    process ends, to the bit: the same iterations, tolerances, cost and fresh check.  Each
-    block is solved by the one-process run's program (the same batch of 4, the same joints
-    side by side in it) and everything after the solves (the percentiles, their gradients,
-    the Adam steps) is the same arithmetic on the same numbers, so nothing may differ; process
-    0 alone writes the files."""
-    import json
+# --------------------------------------------------------------- several processes
+# Issue 22, in the default suite (it asks them there): `rzeppa allocate` as two cooperating
+# processes (jax.distributed, Gloo over localhost), against one process.  Each process solves
+# its own block of 4 joints of every chunk of 8 with the one-process run's program, loaded,
+# not compiled again (the keys of the compilation cache are shared across processes,
+# rzeppa_jax._cache), and the P90 allocation's program above (the same 64 angles a
+# revolution, in its group: one compile for the three).  Three Adam steps, 12 samples and 20
+# fresh joints (17 are the fewest whose P80 interval has an upper end): the claim is that the
+# runs agree step for step, which three steps test as six did; 12 samples (3 blocks of 4, the
+# third process 0's beside a padding one of process 1) are the fewest above the 11 that bound
+# P80 with 90 % confidence (samples_needed), where 16 cost a block more per evaluation.
+TWO_ARGS = ["allocate", "--target", "0.1", "--percentile", "80", "--beta", "15", "--samples",
+            "12", "--confidence", "0.9", "--verify-samples", "20", "--max-iter", "3",
+            "--quiet", "--no-report"]
+
+
+@pytest.fixture(scope="module")
+def two_args(tmp_path_factory):
+    """TWO_ARGS with a study file of the P90 test's solver settings (its program)."""
+    study = tmp_path_factory.mktemp("study") / "p90_settings.toml"
+    study.write_text(f"[solver]\nsamples_per_revolution = "
+                     f"{P90_SETTINGS['samples_per_revolution']}\n")
+    return TWO_ARGS + ["--config", str(study)]
+
+
+def _two_processes(args, out, *extra):
     import os
     import socket
     import subprocess
 
-    # three Adam steps, 12 samples and 20 fresh joints (17 are the fewest whose P80 interval
-    # has an upper end): the claim is that the two runs agree step for step, which three
-    # steps test as six did; 12 samples (3 blocks of 4, the third process 0's beside a
-    # padding one of process 1) are the fewest above the 11 that bound P80 with 90 %
-    # confidence (samples_needed), where 16 cost a block more per evaluation (CI's time)
-    args = ["allocate", "--target", "0.1", "--percentile", "80", "--beta", "15", "--samples",
-            "12", "--confidence", "0.9", "--verify-samples", "20", "--max-iter", "3",
-            "--quiet", "--no-report"]
-    assert main(args + ["--out", str(tmp_path / "one")]) == 0  # one process, in-process
     with socket.socket() as s:
         s.bind(("localhost", 0))
         port = s.getsockname()[1]
     env = dict(os.environ, RZEPPA_CACHE_DIR=jax.config.jax_compilation_cache_dir or "off")
-    procs = [subprocess.Popen(
-        [sys.executable, "-m", "rzeppa_jax", *args, "--out", str(tmp_path / "two"),
+    return [subprocess.Popen(
+        [sys.executable, "-m", "rzeppa_jax", *args, "--out", str(out), *extra,
          "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
         env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for i in (0, 1)]
+
+
+def _finished(procs, timeout=1800):
     for p in procs:
-        _, err = p.communicate(timeout=1800)
+        _, err = p.communicate(timeout=timeout)
         assert p.returncode == 0, err[-3000:]
-    one = json.loads((tmp_path / "one" / "allocation.json").read_text())
-    two = json.loads((tmp_path / "two" / "allocation.json").read_text())
-    for key in ("iterations", "returned_iteration", "model_evaluations", "stopping"):
+
+
+@pytest.fixture(scope="module")
+def one_and_two(tmp_path_factory, two_args):
+    """(one process's folder, two processes' folder) of the same allocation."""
+    root = tmp_path_factory.mktemp("processes")
+    assert main(two_args + ["--out", str(root / "one")]) == 0  # one process, in-process
+    _finished(_two_processes(two_args, root / "two"))
+    return root / "one", root / "two"
+
+
+def _same_allocation(a, b):
+    """Two allocation.json files that agree to the bit (the claim of both tests below)."""
+    import json
+
+    one, two = (json.loads((d / "allocation.json").read_text()) for d in (a, b))
+    for key in ("iterations", "returned_iteration", "model_evaluations", "stopping",
+                "cost", "constraint_pct", "verification"):
         assert two[key] == one[key], key
     assert [r["tolerance"] for r in two["tolerances"]] == [
         r["tolerance"] for r in one["tolerances"]]
-    assert (two["cost"], two["constraint_pct"]) == (one["cost"], one["constraint_pct"])
-    assert two["verification"] == one["verification"]
+
+
+@pytest.mark.xdist_group("allocation-p90")
+def test_two_processes_allocate_what_one_process_allocates(one_and_two):
+    """Two processes end where one process ends, to the bit: the same iterations,
+    tolerances, cost and fresh check.  Each block is solved by the one-process run's program
+    (the same batch of 4, the same joints side by side in it) and everything after the
+    solves (the percentiles, their gradients, the Adam steps) is the same arithmetic on the
+    same numbers, so nothing may differ; process 0 alone writes the files."""
+    one, two = one_and_two
+    _same_allocation(one, two)
     # one set of files: process 1 wrote none of its own (the checkpoint is process 0's)
-    assert sorted(p.name for p in (tmp_path / "two").iterdir()) == sorted(
-        p.name for p in (tmp_path / "one").iterdir())
+    assert sorted(p.name for p in two.iterdir()) == sorted(p.name for p in one.iterdir())
+
+
+@pytest.mark.xdist_group("allocation-p90")
+def test_a_killed_allocation_process_stops_the_other_and_resume_completes(one_and_two, two_args,
+                                                                          tmp_path):
+    """Process 1 SIGKILLed after two model evaluations: process 0 exits 1 within a bounded
+    time with one line that says what happened and to --resume (no traceback); both started
+    again with --resume replay the stored evaluations and end where the uninterrupted run
+    ended, to the bit."""
+    import time
+
+    from _process import kill_when
+
+    out = tmp_path / "run"
+    ck = out / "checkpoint"
+    p0, p1 = _two_processes(two_args, out)
+    kill_when(p1, lambda: len(list(ck.glob("eval_*.npz"))) >= 2, timeout=900, poll=0.05)
+    killed_at = time.monotonic()
+    # bound: process 0's next exchange with process 1 fails at once (the closed socket), at
+    # worst after the coordination service's heartbeat time-out (distributed.HEARTBEAT_S,
+    # 30 s) plus the evaluation in flight (~2 s): 60 s leaves it twice that
+    _, err = p0.communicate(timeout=60)
+    assert time.monotonic() - killed_at < 60.0
+    assert p0.returncode == 1, err[-3000:]
+    lines = [ln for ln in err.splitlines() if ln.startswith("rzeppa:")]
+    assert len(lines) == 1, err[-3000:]
+    assert "another process stopped" in lines[0] and "--resume" in lines[0], lines[0]
+    assert "Traceback" not in err and "Check failure" not in err, err[-3000:]
+    assert not (out / "allocation.json").exists()
+    _finished(_two_processes(two_args, out, "--resume"))
+    _same_allocation(one_and_two[1], out)

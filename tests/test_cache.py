@@ -114,7 +114,18 @@ SHARED = textwrap.dedent("""
         out.append({"device": d.id, "on": [e.id for e in y.devices()],
                     "hit": "/jax/compilation_cache/cache_hits" in events[before:],
                     "y": np.asarray(y).tolist()})
-    print(json.dumps({"runs": out, "ref": (np.sin(x) @ np.cos(x).T + x.sum()).tolist()}))
+    # the stored trace's key (rzeppa_jax._stored): one for any one device, none across two
+    from rzeppa_jax import _stored
+    from rzeppa_jax.kinematics import make_model
+    import equinox as eqx
+    program = eqx.filter_jit(make_model)
+    on = lambda d: jax.device_put((rz.JointParams(), rz.paper_flatness(), 0.26), d)
+    d0, d1 = jax.devices()
+    mixed = (on(d0)[0], on(d1)[1], on(d0)[2])
+    keys = [_stored.key(program, on(d0)), _stored.key(program, on(d1)),
+            _stored.key(program, mixed)]
+    print(json.dumps({"runs": out, "ref": (np.sin(x) @ np.cos(x).T + x.sum()).tolist(),
+                      "keys": keys}))
 """)
 
 
@@ -123,7 +134,9 @@ def test_a_cpu_program_compiled_for_one_device_loads_for_another(tmp_path):
     processes``): a program compiled for device 0 is a cache hit for device 1 (process 1 of
     a two-process run has such a device) and runs there with the same numbers.  Two host
     devices in one fresh process stand for the two processes (their devices differ only in
-    id, which is all the key looked at).  Without the shared key the second compile misses."""
+    id, which is all the key looked at).  Without the shared key the second compile misses.
+    The stored trace (``_stored``) is keyed alike: the same key on either device, and none
+    for arguments spread over both (a sharded program is not stored)."""
     import os
 
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
@@ -142,3 +155,5 @@ def test_a_cpu_program_compiled_for_one_device_loads_for_another(tmp_path):
     import numpy as np
 
     np.testing.assert_allclose(second["y"], r["ref"], rtol=1e-14)
+    on_0, on_1, mixed = r["keys"]
+    assert on_0 is not None and on_1 == on_0 and mixed is None

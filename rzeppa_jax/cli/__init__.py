@@ -85,7 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="irregularity metric (default p-p)")
     m.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
     m.add_argument("--chunk-size", type=int, default=16,
-                   help="samples per chunk (default 16: the fastest measured, docs/guides/montecarlo.md)")
+                   help="samples per chunk, each process (default 16: the fastest measured, "
+                        "docs/guides/montecarlo.md)")
     m.add_argument("--method", choices=METHODS, help="solution path (default quasistatic)")
     m.add_argument("--linear-check", action="store_true",
                    help="also the first-order (gradient) estimate of the contributions")
