@@ -7,10 +7,11 @@ Each configuration runs `rzeppa montecarlo` once; the throughput after compile i
 the times at which process 0 wrote the chunk files (one per chunk, written as it completes):
 the median interval between two consecutive chunks, the first chunk (which compiles) left
 out, gives the samples per minute.  ``--chunk`` is per process (each process solves that many
-joints of every chunk with the one-process run's program).  The wall time of the whole command (start-up, join,
-compile) is printed too.  On one 2-core machine the processes share the same cores, so this measures the overhead of
-cooperating (start-up, the join, one all-gather per chunk), not a speed-up: the speed-up of
-N machines is at most N times one machine's rate, less that overhead.
+joints of every chunk with the one-process run's program).  The wall time of the whole
+command (start-up, join, compile) is printed too.  On one 2-core machine the processes share
+the same cores, so this measures the overhead of cooperating (start-up, the join, one
+all-gather per chunk), not a speed-up: the speed-up of N machines is at most N times one
+machine's rate, less that overhead.
 """
 
 from __future__ import annotations
