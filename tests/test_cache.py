@@ -114,6 +114,14 @@ SHARED = textwrap.dedent("""
         out.append({"device": d.id, "on": [e.id for e in y.devices()],
                     "hit": "/jax/compilation_cache/cache_hits" in events[before:],
                     "y": np.asarray(y).tolist()})
+    # the same program on a host with another processor: not the same key (a CPU program
+    # uses the host's instruction set), so it compiles
+    import rzeppa_jax._cache as cache
+    cache._processor = lambda: "another processor"
+    jax.clear_caches()  # to the persistent cache, not this process's memory of the program
+    before = len(events)
+    jax.jit(f).lower(jax.device_put(x, jax.devices()[0])).compile()
+    other_processor_hit = "/jax/compilation_cache/cache_hits" in events[before:]
     # the stored trace's key (rzeppa_jax._stored): one for any one device, none across two
     from rzeppa_jax import _stored
     from rzeppa_jax.kinematics import make_model
@@ -125,7 +133,7 @@ SHARED = textwrap.dedent("""
     keys = [_stored.key(program, on(d0)), _stored.key(program, on(d1)),
             _stored.key(program, mixed)]
     print(json.dumps({"runs": out, "ref": (np.sin(x) @ np.cos(x).T + x.sum()).tolist(),
-                      "keys": keys}))
+                      "keys": keys, "other_processor_hit": other_processor_hit}))
 """)
 
 
@@ -134,7 +142,8 @@ def test_a_cpu_program_compiled_for_one_device_loads_for_another(tmp_path):
     processes``): a program compiled for device 0 is a cache hit for device 1 (process 1 of
     a two-process run has such a device) and runs there with the same numbers.  Two host
     devices in one fresh process stand for the two processes (their devices differ only in
-    id, which is all the key looked at).  Without the shared key the second compile misses.
+    id, which is all the key looked at).  Without the shared key the second compile misses;
+    with another processor (a host of another kind sharing the folder) it misses too.
     The stored trace (``_stored``) is keyed alike: the same key on either device, and none
     for arguments spread over both (a sharded program is not stored)."""
     import os
@@ -155,5 +164,6 @@ def test_a_cpu_program_compiled_for_one_device_loads_for_another(tmp_path):
     import numpy as np
 
     np.testing.assert_allclose(second["y"], r["ref"], rtol=1e-14)
+    assert r["other_processor_hit"] is False  # another host's processor: compiled anew
     on_0, on_1, mixed = r["keys"]
     assert on_0 is not None and on_1 == on_0 and mixed is None
