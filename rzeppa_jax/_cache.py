@@ -33,6 +33,7 @@ same to the bit), so on the CPU the key is made the GPU's way.
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 import warnings
@@ -97,8 +98,6 @@ def use_storable_checks(environ=None) -> bool:
     return True
 
 
-_SHARED = {}  # JAX's key functions as they were, once replaced (idempotent)
-
 
 def share_programs_across_processes() -> bool:
     """Key CPU programs in JAX's persistent cache without the ids of their devices (the
@@ -108,12 +107,12 @@ def share_programs_across_processes() -> bool:
     multi-process run.  Other platforms' keys are unchanged.  A JAX whose private key
     functions look otherwise is left alone (the processes then compile their own programs,
     as before).  Returns whether CPU keys are shared."""
-    if _SHARED:
-        return True
     try:
         from jax._src import cache_key
     except ImportError:
         return False
+    if getattr(cache_key.get, "rzeppa_shared", False):  # done already in this process
+        return True
     names = ("get", "_hash_serialized_compile_options", "_hash_accelerator_config",
              "_hash_devices", "_hash_string")
     if not all(callable(getattr(cache_key, n, None)) for n in names):
@@ -139,13 +138,14 @@ def share_programs_across_processes() -> bool:
         cache_key._hash_devices(hash_obj, devices)  # each device's kind, not its id
         cache_key._hash_string(hash_obj, _processor())
 
-    _SHARED.update(get=get, options=options, accelerators=accelerators)
+    keyed.rzeppa_shared = True
     cache_key.get = keyed
     cache_key._hash_serialized_compile_options = compile_options_hash
     cache_key._hash_accelerator_config = accelerator_hash
     return True
 
 
+@functools.lru_cache(maxsize=1)
 def _processor() -> str:
     """The host processor's model and instruction set extensions (a compiled CPU program
     uses them): /proc/cpuinfo's first "model name" and "flags", else ``platform``'s."""
