@@ -98,7 +98,6 @@ def use_storable_checks(environ=None) -> bool:
     return True
 
 
-
 def share_programs_across_processes() -> bool:
     """Key CPU programs in JAX's persistent cache without the ids of their devices (the
     device assignment of the compile options reduced to its shape, the topology to the

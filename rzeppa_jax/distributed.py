@@ -25,6 +25,7 @@ to do (``--resume`` on every process) and exit 1 (``abandon``).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 import sys
@@ -234,6 +235,14 @@ def local_share(devices) -> tuple[list, int, int]:
     me = jax.process_index()
     procs = sorted({d.process_index for d in devices})
     return [d for d in devices if d.process_index == me], procs.index(me), len(procs)
+
+
+def process_chunk(chunk_size: int, devices) -> int:
+    """The chunk of a run over ``devices``: ``chunk_size`` joints for each process (rounded
+    up to a multiple of its own devices), so that every process solves its block with the
+    program of a one-process run, compiled once for all of them (``_cache``), not its own."""
+    local, _, n_proc = local_share(devices)
+    return int(math.ceil(chunk_size / len(local)) * len(local)) * n_proc
 
 
 def block(x, rank: int, n: int):

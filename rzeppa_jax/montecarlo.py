@@ -447,10 +447,7 @@ def monte_carlo(
     settings = QuasiStaticSettings() if settings is None else settings
     check_beta(beta, params)
     devices = jax.devices() if devices is None else list(devices)
-    local, _, n_proc = distributed.local_share(devices)
-    # chunk_size samples a process: every process solves its block with the program of a
-    # one-process run, compiled once for all of them (_cache), not each its own
-    chunk = int(math.ceil(chunk_size / len(local)) * len(local)) * n_proc
+    chunk = distributed.process_chunk(chunk_size, devices)  # chunk_size a process
     n_chunks = int(math.ceil(n / chunk))
     key = jax.random.key(seed)
     manifest = _manifest(spec, n, seed, beta, chunk, params, settings)

@@ -18,6 +18,7 @@ import pytest
 import rzeppa_jax as rz
 import rzeppa_jax.allocate as al
 from rzeppa_jax.cli import main
+from _process import cooperating, finished, kill_when
 
 # ----------------------------------------------------------------------------- surrogate
 
@@ -522,24 +523,12 @@ def two_args(tmp_path_factory):
 
 
 def _two_processes(args, out, *extra):
-    import os
-    import socket
-    import subprocess
-
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        port = s.getsockname()[1]
-    env = dict(os.environ, RZEPPA_CACHE_DIR=jax.config.jax_compilation_cache_dir or "off")
-    return [subprocess.Popen(
-        [sys.executable, "-m", "rzeppa_jax", *args, "--out", str(out), *extra,
-         "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
-        env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for i in (0, 1)]
+    return cooperating([*args, "--out", str(out), *extra])
 
 
-def _finished(procs, timeout=1800):
-    for p in procs:
-        _, err = p.communicate(timeout=timeout)
-        assert p.returncode == 0, err[-3000:]
+def _finished(procs):
+    for rc, err in finished(procs):
+        assert rc == 0, err[-3000:]
 
 
 @pytest.fixture(scope="module")
@@ -584,8 +573,6 @@ def test_a_killed_allocation_process_stops_the_other_and_resume_completes(one_an
     again with --resume replay the stored evaluations and end where the uninterrupted run
     ended, to the bit."""
     import time
-
-    from _process import kill_when
 
     out = tmp_path / "run"
     ck = out / "checkpoint"

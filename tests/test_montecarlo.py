@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import rzeppa_jax as rz
-from _process import kill_when
+from _process import cooperating, finished, kill_when
 from rzeppa_jax import cli
 from rzeppa_jax import montecarlo as mc
 
@@ -556,35 +556,17 @@ def test_linear_check_matches_finite_differences(tmp_path):
 N_PROC = 64
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        return s.getsockname()[1]
-
-
-def _processes(out, *extra, port=None):
+def _processes(out, *extra):
     """Start both processes of one run (the same command, --process-id 0 and 1)."""
-    port = _free_port() if port is None else port
-    env = dict(os.environ, RZEPPA_CACHE_DIR=jax.config.jax_compilation_cache_dir or "off")
-    base = [sys.executable, "-m", "rzeppa_jax", "montecarlo", "--n", str(N_PROC),
-            "--chunk-size", str(CHUNK), "--seed", str(SEED), "--beta", "15", "--quiet",
-            "--no-report", "--out", str(out), "--coordinator", f"localhost:{port}",
-            "--num-processes", "2", *extra]
-    return [subprocess.Popen(base + ["--process-id", str(i)], env=env, text=True,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE) for i in (0, 1)]
-
-
-def _finish(procs, timeout=900):
-    outs = [p.communicate(timeout=timeout) for p in procs]
-    return [(p.returncode, err) for p, (_, err) in zip(procs, outs)]
+    return cooperating(["montecarlo", "--n", str(N_PROC), "--chunk-size", str(CHUNK),
+                        "--seed", str(SEED), "--beta", "15", "--quiet", "--no-report",
+                        "--out", str(out), *extra])
 
 
 @pytest.fixture(scope="module")
 def two_process_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("two") / "run"
-    results = _finish(_processes(out))
+    results = finished(_processes(out))
     for rc, err in results:
         assert rc == 0, err[-3000:]
     return out
@@ -637,7 +619,7 @@ def test_a_killed_process_stops_the_other_with_a_message_and_resume_completes(
     done = sorted(chunks.glob("chunk_*.npz"))
     assert 2 <= len(done) < N_PROC // (2 * CHUNK), len(done)  # midway, not after the end
     assert not (out / "montecarlo.json").exists()
-    for rc, e in _finish(_processes(out, "--resume")):
+    for rc, e in finished(_processes(out, "--resume")):
         assert rc == 0, e[-3000:]
     a, b = np.load(two_process_run / "samples.npz"), np.load(out / "samples.npz")
     assert sorted(a.files) == sorted(b.files)

@@ -212,8 +212,7 @@ class SampleEvaluator:
         devices = jax.devices() if devices is None else list(devices)
         self.n_devices = len(devices)
         local, self.rank, self.n_proc = distributed.local_share(devices)
-        # chunk_size joints a process: the one-process run's program, compiled once (_cache)
-        self.chunk = int(math.ceil(chunk_size / len(local)) * len(local)) * self.n_proc
+        self.chunk = distributed.process_chunk(chunk_size, devices)  # chunk_size a process
         mesh = Mesh(np.asarray(local), ("batch",))  # this process's devices: its own block
         self.sharding = NamedSharding(mesh, PartitionSpec("batch"))
         # traced, not baked in: one compiled program for every angle and joint
