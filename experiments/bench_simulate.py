@@ -2,6 +2,11 @@
 vs diffrax explicit Tsit5 / Dopri8, same model, same initial state, same scaled tolerances.
 
     python experiments/bench_simulate.py [--repeats 3] [--cases ideal,flatness]
+    python experiments/bench_simulate.py --speeds 1000,300,100,30 [--cases ...]
+
+The second form measures what ``solver="auto"`` decides on: at each input speed [rpm], the
+explicit stability limit it estimates (steps per revolution), the steps and time of Tsit5 and
+of the implicit Kvaerno4, which was faster, and which one ``auto`` takes.
 
 Prints compile time, median run time per revolution, steps, and the max error of the
 irregularity over the revolution against a tight Tsit5 reference (rtol 1e-10), and the ratios
@@ -22,6 +27,7 @@ import scipy.integrate
 
 import rzeppa_jax as rz
 from rzeppa_jax.dynamics import NQ, make_model
+from rzeppa_jax.integrators import auto_integrator
 from rzeppa_jax.simulate import SOLVERS, STATE_SCALE, initial_state, vector_field
 
 REV = 2 * np.pi
@@ -29,7 +35,7 @@ TS = np.linspace(0.0, REV, 73)
 
 
 def diffrax_run(model, z0, settings):
-    solver = SOLVERS[settings.solver](settings)
+    solver = SOLVERS[settings.solver](settings)  # a name, not "auto"
 
     @jax.jit
     def run(model, z0):
@@ -79,9 +85,16 @@ def main():
     ap.add_argument("--cases", default="ideal,flatness")
     ap.add_argument("--beta", type=float, default=15.0)
     ap.add_argument("--no-scipy", action="store_true")
+    ap.add_argument("--speeds", default=None,
+                    help="comma-separated input speeds [rpm]: the auto choice's measurement")
+    ap.add_argument("--damping", default="0.05",
+                    help="with --speeds: comma-separated contact damping ratios (default the "
+                    "paper's 0.05)")
     args = ap.parse_args()
+    if args.speeds:
+        return speeds(args)
     params = rz.JointParams()
-    default = rz.SolverSettings()
+    default = rz.SolverSettings(solver="kvaerno4")
     for case in args.cases.split(","):
         model = make_model(params, rz.PAPER_CASES[case](), args.beta * rz.DEG)
         z0, _, _ = jax.jit(initial_state)(model)
@@ -90,7 +103,7 @@ def main():
         (r_ref, _, _) = jax.block_until_ready(diffrax_run(model, z0, ref_settings)(model, z0))
         rows = []
         for name, st in [
-            ("diffrax Kvaerno4 (default)", default),
+            ("diffrax Kvaerno4 (implicit)", default),
             ("diffrax Tsit5 (explicit)", rz.SolverSettings(solver="tsit5", max_steps=100_000)),
             ("diffrax Dopri8 (explicit)", rz.SolverSettings(solver="dopri8", max_steps=100_000)),
         ]:
@@ -111,6 +124,35 @@ def main():
               f"{'steps/nfev':>10s} {'max |dr|':>9s}")
         for name, comp, med, steps, err in rows:
             print(f"{name:30s} {comp:9.1f} {med:9.3f} {med / base:9.2f} {steps:10d} {err:9.1e}")
+
+
+def speeds(args):
+    """Tsit5 against Kvaerno4 at each speed, with auto's estimate and choice (medians)."""
+    beta = args.beta * rz.DEG
+    runs = {name: diffrax_run(None, None, rz.SolverSettings(solver=name, max_steps=600_000))
+            for name in ("tsit5", "kvaerno4")}
+    start = jax.jit(initial_state)
+    print("| speed rpm | damping | joint | explicit limit steps/rev | Tsit5 steps | Tsit5 s | "
+          "Kvaerno4 steps | Kvaerno4 s | faster | auto takes | max |dr| between |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for rpm, zeta, case in ((float(v), float(d), c) for v in args.speeds.split(",")
+                            for d in args.damping.split(",") for c in args.cases.split(",")):
+        params = rz.JointParams(omega_in=rpm * 2 * np.pi / 60, damping_ratio=zeta)
+        if True:
+            errors = rz.PAPER_CASES[case]()
+            choice, limit = auto_integrator(params, errors, jnp.asarray(beta))
+            model = make_model(params, errors, beta)
+            z0, _, _ = start(model)
+            out = {}
+            for name, run in runs.items():
+                (r, steps, res), _, med = timed(lambda: run(model, z0), args.repeats)
+                assert bool(res == diffrax.RESULTS.successful), (rpm, case, name, res)
+                out[name] = (np.asarray(r), int(steps), med)
+            faster = min(out, key=lambda k: out[k][2])
+            diff = float(np.max(np.abs(out["tsit5"][0] - out["kvaerno4"][0])))
+            print(f"| {rpm:g} | {zeta:g} | {case} | {limit:.0f} | {out['tsit5'][1]} | "
+                  f"{out['tsit5'][2]:.2f} | {out['kvaerno4'][1]} | {out['kvaerno4'][2]:.2f} | "
+                  f"{faster} | {choice} | {diff:.1e} |", flush=True)
 
 
 if __name__ == "__main__":

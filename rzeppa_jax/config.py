@@ -19,7 +19,7 @@ from .errors import FIELDS as ERROR_FIELDS
 from .errors import N_BALLS, PAPER_CASES, Errors
 from .params import _RANGES, DEG, CageSupport, ClearanceContact, JointParams, PaperContact
 from .quasistatic import QuasiStaticSettings
-from .simulate import SOLVERS, Method, SolverSettings
+from .simulate import INTEGRATORS, Method, SolverSettings
 from .config_keys import (  # the loader's tables (KEYS, SECTIONS also read as config.*)
     JOINT_KEYS,
     ERROR_KEYS,
@@ -177,7 +177,7 @@ def _solver(solver: dict):
         if key == "method":
             continue
         if key == "integrator":
-            v = _choice("solver", key, solver.get(key, dyn.solver), sorted(SOLVERS))
+            v = _choice("solver", key, solver.get(key, dyn.solver), INTEGRATORS)
             skw["solver"] = v
         elif key in ("inertial", "refine"):
             v = solver.get(key, getattr(qs, key))

@@ -13,7 +13,7 @@ from .dynamic import LIMITS as DYNAMIC_LIMITS
 from .errors import N_BALLS, PAPER_CASES
 from .params import _RANGES, DEG, MM, RPM, CageSupport, ClearanceContact
 from .quasistatic import QuasiStaticSettings
-from .simulate import SOLVERS, Method, SolverSettings
+from .simulate import INTEGRATORS, Method, SolverSettings
 
 # [joint] key -> (JointParams field or None for beta, SI factor, unit, default in units)
 JOINT_KEYS = {
@@ -89,7 +89,8 @@ SOLVER_KEYS = {
 METHODS = [m.value for m in Method]
 SOLVER_DOC = {
     "method": "solution path: dynamic (time integration) or quasistatic (equilibrium sweep)",
-    "integrator": "dynamic: the diffrax solver",
+    "integrator": "dynamic: the diffrax solver (auto: explicit Tsit5, or implicit Kvaerno4 "
+                  "where a stiff mode that does not oscillate limits it)",
     "rtol": "dynamic: relative tolerance of the step-size control",
     "atol": "dynamic: absolute tolerance of the step-size control (state in 1 urad units)",
     "newton_rtol": "dynamic: relative tolerance of the implicit stages' Newton iterations",
@@ -184,7 +185,7 @@ def _allowed_words(section: str, key: str) -> str:
         return (f"a list of {N_BALLS} numbers in [-{limit:g}, {limit:g}] {unit} (one per "
                 "window / groove, j = 0..5 at j x 60 deg)")
     if section == "solver":
-        return {"method": ", ".join(METHODS), "integrator": ", ".join(sorted(SOLVERS)),
+        return {"method": ", ".join(METHODS), "integrator": ", ".join(INTEGRATORS),
                 "inertial": "true, false", "refine": "true, false"}.get(key) \
             or DYNAMIC_LIMITS[key][1]
     if section == "tolerances":

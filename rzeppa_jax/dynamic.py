@@ -20,6 +20,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from .integrators import AUTO, SOLVERS, auto_integrator
 from .kinematics import CAGE, TWIST, CageSupport, Model
 from .observables import Observables  # noqa: F401  (the result's observables)
 from .dynamics import observe
@@ -37,20 +38,6 @@ from .state import (
     start_guess,
     vector_field,
 )
-
-
-def _kvaerno(cls):
-    return lambda s: cls(root_finder=diffrax.VeryChord(rtol=s.newton_rtol, atol=s.newton_atol))
-
-
-# the integrators ``SolverSettings.solver`` may name (the configuration edge's strings)
-SOLVERS = {
-    "kvaerno5": _kvaerno(diffrax.Kvaerno5),
-    "kvaerno4": _kvaerno(diffrax.Kvaerno4),
-    "kvaerno3": _kvaerno(diffrax.Kvaerno3),
-    "tsit5": lambda s: diffrax.Tsit5(),
-    "dopri8": lambda s: diffrax.Dopri8(),
-}
 
 
 def _integer(lo):
@@ -83,11 +70,16 @@ class SolverSettings(AbstractSolutionPath):
         iteration when the predicted remaining error is below kappa = 0.01 times this scale;
         inherited tolerances (1e-6) made most steps fail to converge and be rejected (7000
         steps per revolution instead of ~700, docs/performance.md).
-    solver: a diffrax solver object (e.g. ``diffrax.Kvaerno4(root_finder=...)``: then its own
-        root finder's tolerances apply, not newton_rtol / newton_atol), or the name of one at
-        the configuration edge: "kvaerno4" (default, implicit, L-stable ESDIRK), "kvaerno5",
-        "kvaerno3", or the explicit "tsit5" / "dopri8" (see docs/performance.md for when each is the right
-        choice).
+    solver: "auto" (default): the explicit "tsit5", unless the joint's fastest modes do
+        not oscillate and limit an explicit step far below what the motion asks for (then the
+        implicit "kvaerno4"; ``integrators.choose``: measured, every joint with the paper's
+        contacts takes Tsit5, 2.4-10x faster, at 100-1000 rpm), chosen by ``resolved`` from
+        the joint's parameters before the program is compiled (``simulate`` does it); or the
+        name of one of "kvaerno4" (implicit, L-stable ESDIRK), "kvaerno5", "kvaerno3",
+        "tsit5", "dopri8"; or a diffrax solver object (e.g.
+        ``diffrax.Kvaerno4(root_finder=...)``:
+        then its own root finder's tolerances apply, not newton_rtol / newton_atol).  See
+        docs/performance.md for when each is the right choice.
     settle_revolutions: revolutions integrated and discarded before measuring, so that the
         start-up transient (mainly the outer-ring torsional mode, ~3 kHz, about 1.5 % of
         critical, decaying by ~1e-7 per revolution at 1000 rpm) has died out.
@@ -114,7 +106,7 @@ class SolverSettings(AbstractSolutionPath):
     measure_revolutions: int = eqx.field(static=True, default=1)
     samples_per_revolution: int = eqx.field(static=True, default=360)
     max_steps: int = eqx.field(static=True, default=40_000)
-    solver: str | diffrax.AbstractSolver = eqx.field(static=True, default="kvaerno4")
+    solver: str | diffrax.AbstractSolver = eqx.field(static=True, default=AUTO)
     checkpoints: int | None = eqx.field(static=True, default=None)
     fixed_steps: int | None = eqx.field(static=True, default=None)
     progress: bool = eqx.field(static=True, default=False)
@@ -137,10 +129,11 @@ class SolverSettings(AbstractSolutionPath):
             raise ValueError(
                 f"SolverSettings.checkpoints = {self.checkpoints}; allowed: None or >= 1"
             )
-        if not (isinstance(self.solver, diffrax.AbstractSolver) or self.solver in SOLVERS):
+        if not (isinstance(self.solver, diffrax.AbstractSolver) or self.solver in SOLVERS
+                or self.solver == AUTO):
             raise ValueError(
                 f"SolverSettings.solver = {self.solver!r}; allowed: a diffrax solver object "
-                f"or one of the names {sorted(SOLVERS)}"
+                f"or one of the names {[AUTO] + sorted(SOLVERS)}"
             )
 
     method: ClassVar[str] = "dynamic"
@@ -150,7 +143,19 @@ class SolverSettings(AbstractSolutionPath):
         this path's Newton tolerances for the implicit ones)."""
         if isinstance(self.solver, diffrax.AbstractSolver):
             return self.solver
+        if self.solver == AUTO:
+            raise ValueError(
+                "SolverSettings(solver='auto') is chosen from the joint's parameters before "
+                "the program is traced: call settings.resolved(params, errors, beta) outside "
+                "jit (simulate() does), or name an integrator (e.g. solver='tsit5')")
         return SOLVERS[self.solver](self)
+
+    def resolved(self, params, errors, beta) -> "SolverSettings":
+        """These settings with "auto" replaced by the integrator it takes for this joint
+        (``integrators.auto_integrator``: concrete values, outside jit); else themselves."""
+        if not (isinstance(self.solver, str) and self.solver == AUTO):
+            return self
+        return dataclasses.replace(self, solver=auto_integrator(params, errors, beta)[0])
 
     def allocation_error(self) -> str | None:
         return ("allocation runs on the quasi-static path (QuasiStaticSettings); the dynamic "
@@ -240,54 +245,133 @@ def initial_state(model: Model, theta0=0.0, rtol=1e-12, atol=1e-9, max_steps=256
     the cage tilt starts with a singular Jacobian; the trust region steps through it.
     The initial relative velocity is dq*/dtheta of the equilibrium path (implicit function
     theorem), so the start-up transient is only the small dynamic correction.
+    Differentiated in reverse mode by the implicit function theorem along the four solves
+    (``_start``'s own rule), not through the solvers.
     Returns (z0, optimistix result, max |acceleration residual| in state units).
     """
-    p = model.params
     theta0 = jnp.asarray(theta0, dtype=jnp.float64)
-    weights = residual_weights(p)
-    guess = start_guess(model, theta0)
     floor = model.contact.hints.newton_atol  # a model's soft directions (its SolverHints)
     if floor is not None:
         atol = max(atol, floor)
+    (_, zvel, zacc, zpos), result = _start(model, theta0, rtol, atol, max_steps)
+    residual = jnp.max(jnp.abs(_dyn_residual(model, theta0, zpos, zvel, zacc)))
+    return jnp.concatenate([zpos, zvel]), result, residual
+
+
+def _g(model, theta, zp):
+    """G(z, theta): the quasi-static balance (``equilibrium_residual``)."""
+    return equilibrium_residual(zp, (model, theta))
+
+
+def _path_terms(model, theta0, x1, zvel, zacc):
+    """(G_z z' + G_theta, G_z z'' + d2/ds2 G(x1 + s z', theta0 + s)): the first two theta-
+    derivatives of G along the path x1 + s z' + s^2 z''/2 (zero on the quasi-static path)."""
+    def phi(s):
+        return _g(model, theta0 + s, x1 + s * zvel + 0.5 * s**2 * zacc)
+
+    def dphi(s):
+        return jax.jvp(phi, (s,), (jnp.ones(()),))[1]
+
+    d1, d2 = jax.jvp(dphi, (jnp.zeros(()),), (jnp.ones(()),))
+    return d1, d2
+
+
+def _dyn_residual(model, theta0, zp, zvel, zacc):
+    """The full equations of motion at position zp with the path's velocity and acceleration
+    imposed, F(zp, z', theta0) - z'' (the cage row pinned where the cage is on the bisector)."""
+    f = vector_field(theta0, jnp.concatenate([zp, zvel]), model)[zp.shape[0]:] - zacc
+    if model.params.cage_support is CageSupport.BISECTOR:
+        f = f.at[CAGE].set(zp[CAGE])
+    return f
+
+
+def _solve_start(model, theta0, rtol, atol, max_steps):
+    p = model.params
+    weights = residual_weights(p)
     sol = optx.least_squares(
         lambda z, args: equilibrium_residual(z, args) * weights,
         optx.Dogleg(rtol=rtol, atol=atol),
-        guess,
+        start_guess(model, theta0),
         args=(model, theta0),
         max_steps=max_steps,
         throw=False,
     )
-    zpos = sol.value
+    x1 = sol.value
 
     # Quasi-static path z*(theta): G(z*, theta) = 0.  Its first two derivatives by the implicit
     # function theorem: G_z z' = -G_theta, G_z z'' = -d2/ds2 G(z* + s z', theta + s).
     def g(zp, th):
-        return equilibrium_residual(zp, (model, th))
+        return _g(model, th, zp)
 
-    jac = lx.MatrixLinearOperator(jax.jacfwd(g)(zpos, theta0))
-    zvel = path_derivative(g, zpos, theta0, jac)
-
-    def dg_ds(s):
-        return jax.jvp(lambda s_: g(zpos + s_ * zvel, theta0 + s_), (s,), (jnp.ones(()),))[1]
-
-    d2g = jax.jvp(dg_ds, (jnp.zeros(()),), (jnp.ones(()),))[1]
-    zacc = -lx.linear_solve(jac, d2g, throw=False).value
+    jac = jax.jacfwd(g)(x1, theta0)
+    zvel = path_derivative(g, x1, theta0, lx.MatrixLinearOperator(jac))
+    zacc = -lx.linear_solve(lx.MatrixLinearOperator(jac),
+                            _path_terms(model, theta0, x1, zvel, jnp.zeros_like(x1))[1],
+                            throw=False).value
 
     # Dynamic correction: with the path's velocity and acceleration imposed, solve the full
     # equations of motion F(z, z', theta0) = z'' for the position.  This puts the start on the
     # periodic orbit up to O((omega/omega_n)^4) and leaves only a tiny transient in the lightly
     # damped torsion and cage modes (about 1 % of critical).
-    def dyn_residual(zp, args):
-        f = vector_field(theta0, jnp.concatenate([zp, zvel]), model)[zp.shape[0]:] - zacc
-        if p.cage_support is CageSupport.BISECTOR:
-            f = f.at[CAGE].set(zp[CAGE])
-        return f * weights
-
     sol2 = optx.least_squares(
-        dyn_residual, optx.Dogleg(rtol=rtol, atol=atol), zpos,
-        max_steps=max_steps, throw=False,
+        lambda zp, args: _dyn_residual(model, theta0, zp, zvel, zacc) * weights,
+        optx.Dogleg(rtol=rtol, atol=atol), x1, max_steps=max_steps, throw=False,
     )
-    zpos = sol2.value
-    residual = jnp.max(jnp.abs(dyn_residual(zpos, None) / weights))
     result = optx.RESULTS.where(sol.result == optx.RESULTS.successful, sol2.result, sol.result)
-    return jnp.concatenate([zpos, zvel]), result, residual
+    return (x1, zvel, zacc, sol2.value), result, jac
+
+
+@eqx.filter_custom_vjp
+def _start(model, theta0, rtol, atol, max_steps):
+    """(x1, z', z'', z0) of ``initial_state`` and the solvers' result: x1 the static
+    equilibrium, z' and z'' the path's derivatives there, z0 the dynamically corrected
+    position."""
+    return _solve_start(model, theta0, rtol, atol, max_steps)[:2]
+
+
+@_start.def_fwd
+def _start_fwd(perturbed, model, theta0, rtol, atol, max_steps):
+    out, result, jac = _solve_start(model, theta0, rtol, atol, max_steps)
+    return (out, result), (out, jax.scipy.linalg.lu_factor(jac))
+
+
+@_start.def_bwd
+def _start_bwd(residuals, cotangent, perturbed, model, theta0, rtol, atol, max_steps):
+    """The reverse pass by the implicit function theorem, stage by stage backwards through
+    the four conditions G(x1) = 0, G_z z' + G_theta = 0, G_z z'' + G_ss = 0 and
+    F(z0, z') - z'' = 0: each stage one transposed solve and one vector-Jacobian product of
+    its residual, the model's cotangent from one product at the end.  Differentiating
+    through the solvers instead (optimistix's implicit adjoint of each least-squares solve,
+    the transposes of the materialised Jacobian and of the second derivatives) made the
+    reverse-mode program several times larger; this is the same derivative (a test)."""
+    (x1, zvel, zacc, z0), lu = residuals
+    c1, cv, ca, c0 = (jnp.zeros_like(x) if c is None else c
+                      for c, x in zip(cotangent[0], (x1, zvel, zacc, z0)))
+    solve_t = lambda b: jax.scipy.linalg.lu_solve(lu, b, trans=1)  # noqa: E731  G_z^T x = b
+
+    # F(z0, z', z'') = 0 for z0
+    j0 = jax.jacfwd(lambda zp: _dyn_residual(model, theta0, zp, zvel, zacc))(z0)
+    mu0 = -jnp.linalg.solve(j0.T, c0)
+    _, vjp = jax.vjp(lambda v, a: _dyn_residual(model, theta0, z0, v, a), zvel, zacc)
+    gv, ga = vjp(mu0)
+    cv, ca = cv + gv, ca + ga
+    # G_z z'' + G_ss = 0 for z''
+    mu_acc = -solve_t(ca)
+    _, vjp = jax.vjp(lambda x, v: _path_terms(model, theta0, x, v, zacc)[1], x1, zvel)
+    g1, gv = vjp(mu_acc)
+    c1, cv = c1 + g1, cv + gv
+    # G_z z' + G_theta = 0 for z'
+    mu_vel = -solve_t(cv)
+    _, vjp = jax.vjp(lambda x: _path_terms(model, theta0, x, zvel, zacc)[0], x1)
+    c1 = c1 + vjp(mu_vel)[0]
+    # G(x1) = 0 for x1
+    mu1 = -solve_t(c1)
+
+    def conditions(m):
+        d1, d2 = _path_terms(m, theta0, x1, zvel, zacc)
+        return _g(m, theta0, x1), d1, d2, _dyn_residual(m, theta0, z0, zvel, zacc)
+
+    _, vjp = eqx.filter_vjp(conditions, model)
+    (grad,) = vjp((mu1, mu_vel, mu_acc, mu0))
+    return jax.tree.map(lambda g, p: g if p else None, grad, perturbed,
+                        is_leaf=lambda x: x is None)

@@ -446,6 +446,8 @@ def monte_carlo(
     params = JointParams() if params is None else params
     settings = QuasiStaticSettings() if settings is None else settings
     check_beta(beta, params)
+    # the dynamic path's solver="auto" chosen once, from the nominal joint
+    settings = settings.resolved(params, Errors.zeros(), jnp.asarray(beta, jnp.float64))
     devices = jax.devices() if devices is None else list(devices)
     chunk = distributed.process_chunk(chunk_size, devices)  # chunk_size a process
     n_chunks = int(math.ceil(n / chunk))

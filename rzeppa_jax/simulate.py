@@ -17,6 +17,7 @@ import jax
 
 from . import _stored
 from .dynamic import SOLVERS as SOLVERS
+from .integrators import INTEGRATORS as INTEGRATORS
 from .dynamic import SolverSettings as SolverSettings
 from .dynamic import initial_state as initial_state
 from .errors import Errors

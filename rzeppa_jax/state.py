@@ -171,6 +171,11 @@ class AbstractSolutionPath(eqx.Module):
         """The same path showing a progress bar while it runs, if it has one."""
         return self
 
+    def resolved(self, params, errors, beta) -> "AbstractSolutionPath":
+        """The path with every choice it makes from the joint's values made (the dynamic
+        path's ``solver="auto"``), from concrete values outside jit; default: itself."""
+        return self
+
 
 # ----------------------------------------------------------------------------- the state
 def kinematic_reference(model: Model, theta):
@@ -314,6 +319,8 @@ def prepared(params, errors, beta, settings):
         check_beta(beta, params)
     as_array = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     params, errors, settings = jax.tree.map(as_array, (params, errors, settings))
+    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((params, errors, beta))):
+        settings = settings.resolved(params, errors, as_array(beta))  # e.g. solver="auto"
     return params, errors, as_array(beta), settings
 
 

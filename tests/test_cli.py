@@ -52,7 +52,7 @@ def test_simulate_writes_summary_and_figure(tmp_path, runs, monkeypatch):
         ("[joint]\nball_radius_mm = -4\n", "ball_radius_mm = -4: out of range; allowed: (0, 1000) mm"),
         ("[errors]\ncage_flatness_mm = [0.1, 0.2]\n", "= [0.1, 0.2]: not a list of 6; allowed: a list of 6 numbers"),
         ("[errors]\ninner_groove_radius_mm = [9, 0, 0, 0, 0, 0]\n", "[9, 0, 0, 0, 0, 0]: out of range; allowed: a list of 6 numbers in [-5, 5] mm"),
-        ("[solver]\nintegrator = \"euler\"\n", "allowed: dopri8"),
+        ("[solver]\nintegrator = \"euler\"\n", "allowed: auto, dopri8"),
         ("[solver]\nmethod = \"static\"\n", "allowed: dynamic, quasistatic"),
         ("[jiont]\n", "unknown section [jiont]; did you mean 'joint'"),
         ("[joint\n", "is not valid TOML"),

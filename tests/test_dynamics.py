@@ -121,3 +121,32 @@ def test_solver_is_an_object_or_its_name():
     assert rz.SolverSettings(solver="tsit5").solver_object() == SOLVERS["tsit5"](named)
     with pytest.raises(ValueError, match=r"solver = 'rk4'; allowed: a diffrax solver object"):
         rz.SolverSettings(solver="rk4")
+
+
+@pytest.mark.slow  # stage 2: two reverse-mode programs through the start (~3 min cold)
+def test_the_starts_reverse_pass_equals_differentiating_through_the_solvers():
+    """``initial_state``'s own reverse rule (the implicit function theorem stage by stage,
+    dynamic._start) against JAX differentiating the same four solves through optimistix's
+    implicit adjoints and the materialised Jacobian: the same derivative, so equal to
+    round-off of the solves (relative 1e-8: the residuals' 1e-12 rtol amplified by the
+    Jacobian's condition, ~1e4 here)."""
+    from rzeppa_jax import dynamic
+    from rzeppa_jax.errors import errors_from_flat, errors_to_flat
+
+    p = rz.JointParams()
+    x0 = errors_to_flat(rz.PAPER_CASES["flatness"]())
+    beta = jnp.asarray(15 * rz.DEG)
+
+    def own(x, b):
+        return initial_state(make_model(p, errors_from_flat(x), b))[0]
+
+    def through_solvers(x, b):
+        model = make_model(p, errors_from_flat(x), b)
+        (_, zvel, _, zpos), _, _ = dynamic._solve_start(model, jnp.zeros(()), 1e-12, 1e-9, 256)
+        return jnp.concatenate([zpos, zvel])
+
+    w = jax.random.normal(jax.random.key(3), own(x0, beta).shape)
+    grads = [jax.jit(jax.grad(lambda x, b: f(x, b) @ w, argnums=(0, 1)))(x0, beta)
+             for f in (own, through_solvers)]
+    for a, b in zip(*grads):
+        np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8 * float(jnp.max(jnp.abs(b))))

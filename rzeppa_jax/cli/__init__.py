@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     from ..errors import PAPER_CASES
     from ..montecarlo import METRICS as MC_METRICS
     from ..sensitivity import METRIC_KINDS
-    from ..simulate import SOLVERS
+    from ..simulate import INTEGRATORS
 
     p = _Parser(prog="rzeppa", description="Rzeppa CV-joint simulator with manufacturing errors")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -53,7 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="solution path: dynamic time integration (default) or the quasistatic "
         "equilibrium sweep (~50x faster, same summary keys)",
     )
-    s.add_argument("--solver", choices=sorted(SOLVERS), help="dynamic integrator (default kvaerno4)")
+    s.add_argument("--solver", choices=INTEGRATORS,
+                   help="dynamic integrator (default auto: explicit Tsit5, or implicit Kvaerno4 "
+                   "where a stiff mode that does not oscillate limits it)")
     s.add_argument("--revolutions", type=int, help="measured revolutions (default 1)")
     s.add_argument("--settle", type=int, help="revolutions discarded first (default 1)")
     s.add_argument("--out", default="results/simulate", help="output folder")
@@ -71,7 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", help="TOML study file: its [joint] (not the angle) and [solver] "
                    "apply; the errors are the paper's")
     r.add_argument("--method", choices=METHODS, help="solution path (default dynamic)")
-    r.add_argument("--solver", choices=sorted(SOLVERS), help="dynamic integrator (default kvaerno4)")
+    r.add_argument("--solver", choices=INTEGRATORS,
+                   help="dynamic integrator (default auto: explicit Tsit5, or implicit Kvaerno4 "
+                   "where a stiff mode that does not oscillate limits it)")
     r.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     r.add_argument("--quiet", action="store_true", help="no progress messages")
     r.set_defaults(func=cmd_reproduce)

@@ -112,6 +112,8 @@ def cmd_simulate(args) -> int:
         # shows a run of ~8 s)
         settings = settings.with_progress()
     try:
+        # "auto" made a named integrator here (as simulate() would), so the summary says which
+        settings = settings.resolved(study.params, study.errors, study.beta)
         result, compile_s, run_s = timed_simulate(
             study.params, study.errors, study.beta, settings
         )
@@ -119,6 +121,8 @@ def cmd_simulate(args) -> int:
         return _fail(str(e), code=1)
     summary = summarize(result, study.params, compile_s, run_s)
     summary["case"] = study.case
+    if result.method == "dynamic":
+        summary["integrator"] = settings.solver
     _write_json(out / "summary.json", summary)
     revolution_figure(result, f"Rzeppa joint: {label}", out / "revolution.png")
     _write_json(out / "run.json", _manifest(study, args, time.perf_counter() - t0))
@@ -174,7 +178,7 @@ def cmd_reproduce(args) -> int:
         elif method == "quasistatic":
             settings = QuasiStaticSettings()
         else:
-            settings = SolverSettings(solver=args.solver or "kvaerno4")
+            settings = SolverSettings(solver=args.solver or "auto")
         out = _out_dir(args.out, args.force)
     except (config.ConfigError, UsageError, ValueError) as e:
         return _fail(str(e))
