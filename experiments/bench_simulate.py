@@ -82,7 +82,7 @@ def scipy_radau(model, z0, rtol, atol):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--cases", default="ideal,flatness")
+    ap.add_argument("--cases", default="ideal,flatness,groove_radius,groove_inclination")
     ap.add_argument("--beta", type=float, default=15.0)
     ap.add_argument("--no-scipy", action="store_true")
     ap.add_argument("--speeds", default=None,
@@ -94,8 +94,11 @@ def main():
     if args.speeds:
         return speeds(args)
     params = rz.JointParams()
-    default = rz.SolverSettings(solver="kvaerno4")
+    implicit = rz.SolverSettings(solver="kvaerno4")
     for case in args.cases.split(","):
+        # the default, solver="auto", made the integrator it takes for this joint
+        default = rz.SolverSettings().resolved(params, rz.PAPER_CASES[case](),
+                                               jnp.asarray(args.beta * rz.DEG))
         model = make_model(params, rz.PAPER_CASES[case](), args.beta * rz.DEG)
         z0, _, _ = jax.jit(initial_state)(model)
         ref_settings = rz.SolverSettings(rtol=1e-10, atol=1e-8, solver="tsit5",
@@ -103,7 +106,8 @@ def main():
         (r_ref, _, _) = jax.block_until_ready(diffrax_run(model, z0, ref_settings)(model, z0))
         rows = []
         for name, st in [
-            ("diffrax Kvaerno4 (implicit)", default),
+            (f"diffrax auto (default: {default.solver})", default),
+            ("diffrax Kvaerno4 (implicit)", implicit),
             ("diffrax Tsit5 (explicit)", rz.SolverSettings(solver="tsit5", max_steps=100_000)),
             ("diffrax Dopri8 (explicit)", rz.SolverSettings(solver="dopri8", max_steps=100_000)),
         ]:

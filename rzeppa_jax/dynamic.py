@@ -64,7 +64,10 @@ class SolverSettings(AbstractSolutionPath):
 
     rtol, atol: step-size control of the scaled state (atol in units of STATE_SCALE = 1 urad,
         and 1 urad of dq/dtheta, i.e. 1e-6 of irregularity).  The defaults reach the noise floor
-        of the ideal joint (every non-6x order below 1e-9; docs/validation.md, "Accuracy").
+        of the ideal joint (every non-6x order below 1e-9; docs/validation.md, "Accuracy")
+        with the integrator ``auto`` takes (Tsit5: at 1e-5 / 1e-3, Kvaerno4's defaults until
+        2026-12-25, Tsit5's ripple at beta = 0 was 1.5e-9; at 1e-6 / 1e-4 it is 1.6e-10, at
+        1.0-1.2x the run time, its steps being mostly set by stability).
     newton_rtol, newton_atol: tolerances of the implicit stages' chord iterations, set on
         purpose rather than inherited from the step controller.  diffrax stops the chord
         iteration when the predicted remaining error is below kappa = 0.01 times this scale;
@@ -98,8 +101,8 @@ class SolverSettings(AbstractSolutionPath):
         (``diffrax.TqdmProgressMeter``, on stderr); a program of its own (compiled once).
     """
 
-    rtol: float = 1e-5
-    atol: float = 1e-3
+    rtol: float = 1e-6
+    atol: float = 1e-4
     newton_rtol: float = 1e-2
     newton_atol: float = 1.0
     settle_revolutions: int = eqx.field(static=True, default=1)
