@@ -279,6 +279,17 @@ def _path_terms(model, theta0, x1, zvel, zacc):
     return d1, d2
 
 
+def _path_velocity(model, theta0, x1, zvel):
+    """G_z z' + G_theta: the first theta-derivative of G along x1 + s z'."""
+    return jax.jvp(lambda s: _g(model, theta0 + s, x1 + s * zvel), (jnp.zeros(()),),
+                   (jnp.ones(()),))[1]
+
+
+def _add(a, b):
+    """Sum of two cotangents of the model (None where a leaf is not differentiated)."""
+    return jax.tree.map(lambda x, y: x + y, a, b)
+
+
 def _dyn_residual(model, theta0, zp, zvel, zacc):
     """The full equations of motion at position zp with the path's velocity and acceleration
     imposed, F(zp, z', theta0) - z'' (the cage row pinned where the cage is on the bisector)."""
@@ -343,7 +354,7 @@ def _start_bwd(residuals, cotangent, perturbed, model, theta0, rtol, atol, max_s
     """The reverse pass by the implicit function theorem, stage by stage backwards through
     the four conditions G(x1) = 0, G_z z' + G_theta = 0, G_z z'' + G_ss = 0 and
     F(z0, z') - z'' = 0: each stage one transposed solve and one vector-Jacobian product of
-    its residual, the model's cotangent from one product at the end.  Differentiating
+    its residual with respect to its inputs and the model at once.  Differentiating
     through the solvers instead (optimistix's implicit adjoint of each least-squares solve,
     the transposes of the materialised Jacobian and of the second derivatives) made the
     reverse-mode program several times larger; this is the same derivative (a test)."""
@@ -352,29 +363,25 @@ def _start_bwd(residuals, cotangent, perturbed, model, theta0, rtol, atol, max_s
                       for c, x in zip(cotangent[0], (x1, zvel, zacc, z0)))
     solve_t = lambda b: jax.scipy.linalg.lu_solve(lu, b, trans=1)  # noqa: E731  G_z^T x = b
 
+    def pull(fn, primals, cot):  # one product per condition, its model part included
+        return eqx.filter_vjp(fn, primals)[1](cot)[0]
+
     # F(z0, z', z'') = 0 for z0
     j0 = jax.jacfwd(lambda zp: _dyn_residual(model, theta0, zp, zvel, zacc))(z0)
-    mu0 = -jnp.linalg.solve(j0.T, c0)
-    _, vjp = jax.vjp(lambda v, a: _dyn_residual(model, theta0, z0, v, a), zvel, zacc)
-    gv, ga = vjp(mu0)
+    mu = -jnp.linalg.solve(j0.T, c0)
+    gv, ga, grad = pull(lambda a: _dyn_residual(a[2], theta0, z0, a[0], a[1]),
+                        (zvel, zacc, model), mu)
     cv, ca = cv + gv, ca + ga
     # G_z z'' + G_ss = 0 for z''
-    mu_acc = -solve_t(ca)
-    _, vjp = jax.vjp(lambda x, v: _path_terms(model, theta0, x, v, zacc)[1], x1, zvel)
-    g1, gv = vjp(mu_acc)
-    c1, cv = c1 + g1, cv + gv
+    mu = -solve_t(ca)
+    g1, gv, gm = pull(lambda a: _path_terms(a[2], theta0, a[0], a[1], zacc)[1],
+                      (x1, zvel, model), mu)
+    c1, cv, grad = c1 + g1, cv + gv, _add(grad, gm)
     # G_z z' + G_theta = 0 for z'
-    mu_vel = -solve_t(cv)
-    _, vjp = jax.vjp(lambda x: _path_terms(model, theta0, x, zvel, zacc)[0], x1)
-    c1 = c1 + vjp(mu_vel)[0]
+    mu = -solve_t(cv)
+    g1, gm = pull(lambda a: _path_velocity(a[1], theta0, a[0], zvel), (x1, model), mu)
+    c1, grad = c1 + g1, _add(grad, gm)
     # G(x1) = 0 for x1
-    mu1 = -solve_t(c1)
-
-    def conditions(m):
-        d1, d2 = _path_terms(m, theta0, x1, zvel, zacc)
-        return _g(m, theta0, x1), d1, d2, _dyn_residual(m, theta0, z0, zvel, zacc)
-
-    _, vjp = eqx.filter_vjp(conditions, model)
-    (grad,) = vjp((mu1, mu_vel, mu_acc, mu0))
+    grad = _add(grad, pull(lambda m: _g(m, theta0, x1), model, -solve_t(c1)))
     return jax.tree.map(lambda g, p: g if p else None, grad, perturbed,
                         is_leaf=lambda x: x is None)

@@ -32,6 +32,9 @@ def test_simulate_writes_summary_and_figure(tmp_path, runs, monkeypatch):
     ]:
         assert key in s
     assert len(s["ripple_harmonics"]) == 13  # orders 0..12
+    # the default solver="auto", resolved and recorded: the paper's joint takes the explicit
+    # Tsit5 (its contact modes oscillate, tests/test_integrators.py)
+    assert s["integrator"] == "tsit5"
     # beta = 0: rigid rotation at 1000 rpm, full torque through, no secondary moment
     assert abs(s["omega_out_mean_rpm"] - 1000.0) < 1e-6
     assert abs(s["input_torque_mean_Nm"] - 50.0) < 1e-3

@@ -138,7 +138,8 @@ def cmd_simulate(args) -> int:
             f"  in-plane bearing moment inner {summary['inner_moment_inplane_mean_Nm']:.5g} N m,"
             f" outer {summary['outer_moment_inplane_mean_Nm']:.5g} N m "
             f"(T tan(beta/2) = {summary['secondary_torque_Nm']:.5g} N m)\n"
-            f"  compile {compile_s:.1f} s, run {run_s:.2f} s, {summary['solver_steps']} steps\n"
+            f"  compile {compile_s:.1f} s, run {run_s:.2f} s, {summary['solver_steps']} steps"
+            f"{' (' + summary['integrator'] + ')' if 'integrator' in summary else ''}\n"
             f"  wrote {out}/summary.json, revolution.png, run.json{html}",
             file=sys.stderr,
         )
