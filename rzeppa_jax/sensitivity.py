@@ -4,8 +4,8 @@ manufacturing errors and to the nominal design, from one reverse pass through
 
 The start of each simulation (the static equilibrium at t = 0 and its dynamic correction,
 optimistix solves) is differentiated by the implicit function theorem through its conditions
-(``dynamic._start``'s own reverse rule), not through the solvers.  ``GRADIENT_SETTINGS`` integrate with
-constant steps: diffrax does not differentiate the step-size controller's decisions, so with
+(``dynamic._start``'s own reverse rule), not through the solvers.  ``GRADIENT_SETTINGS``
+integrate with constant steps: diffrax does not differentiate the step-size controller's decisions, so with
 adaptive steps the gradient would be that of the solution on a frozen step sequence, while the
 function itself jumps whenever a step is accepted differently; with constant steps the metric
 is a smooth function of every input and the gradient is its exact derivative (tests: central
