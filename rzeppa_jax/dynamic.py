@@ -67,7 +67,8 @@ class SolverSettings(AbstractSolutionPath):
         of the ideal joint (every non-6x order below 1e-9; docs/validation.md, "Accuracy")
         with the integrator ``auto`` takes (Tsit5: at 1e-5 / 1e-3, Kvaerno4's defaults until
         2026-12-25, Tsit5's ripple at beta = 0 was 1.5e-9; at 1e-6 / 1e-4 it is 1.6e-10, at
-        1.0-1.2x the run time, its steps being mostly set by stability).
+        1.0-2.3x the run time: 0.36 against 0.30-0.35 s a revolution on the ideal joint,
+        0.80 against 0.35 s on the flatness error, docs/performance.md).
     newton_rtol, newton_atol: tolerances of the implicit stages' chord iterations, set on
         purpose rather than inherited from the step controller.  diffrax stops the chord
         iteration when the predicted remaining error is below kappa = 0.01 times this scale;
