@@ -141,22 +141,21 @@ def speeds(args):
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for rpm, zeta, case in ((float(v), float(d), c) for v in args.speeds.split(",")
                             for d in args.damping.split(",") for c in args.cases.split(",")):
-        params = rz.JointParams(omega_in=rpm * 2 * np.pi / 60, damping_ratio=zeta)
-        if True:
-            errors = rz.PAPER_CASES[case]()
-            choice, limit = auto_integrator(params, errors, jnp.asarray(beta))
-            model = make_model(params, errors, beta)
-            z0, _, _ = start(model)
-            out = {}
-            for name, run in runs.items():
-                (r, steps, res), _, med = timed(lambda: run(model, z0), args.repeats)
-                assert bool(res == diffrax.RESULTS.successful), (rpm, case, name, res)
-                out[name] = (np.asarray(r), int(steps), med)
-            faster = min(out, key=lambda k: out[k][2])
-            diff = float(np.max(np.abs(out["tsit5"][0] - out["kvaerno4"][0])))
-            print(f"| {rpm:g} | {zeta:g} | {case} | {limit:.0f} | {out['tsit5'][1]} | "
-                  f"{out['tsit5'][2]:.2f} | {out['kvaerno4'][1]} | {out['kvaerno4'][2]:.2f} | "
-                  f"{faster} | {choice} | {diff:.1e} |", flush=True)
+        params = rz.JointParams(omega_in=rpm * rz.RPM, damping_ratio=zeta)
+        errors = rz.PAPER_CASES[case]()
+        choice, limit = auto_integrator(params, errors, jnp.asarray(beta))
+        model = make_model(params, errors, beta)
+        z0, _, _ = start(model)
+        out = {}
+        for name, run in runs.items():
+            (r, steps, res), _, med = timed(lambda: run(model, z0), args.repeats)
+            assert bool(res == diffrax.RESULTS.successful), (rpm, case, name, res)
+            out[name] = (np.asarray(r), int(steps), med)
+        faster = min(out, key=lambda k: out[k][2])
+        diff = float(np.max(np.abs(out["tsit5"][0] - out["kvaerno4"][0])))
+        print(f"| {rpm:g} | {zeta:g} | {case} | {limit:.0f} | {out['tsit5'][1]} | "
+              f"{out['tsit5'][2]:.2f} | {out['kvaerno4'][1]} | {out['kvaerno4'][2]:.2f} | "
+              f"{faster} | {choice} | {diff:.1e} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -68,10 +68,12 @@ def _stability_polynomial(tableau):
     return np.asarray(coef)
 
 
-def stable_steps(lam, tableau=diffrax.Tsit5.tableau, grid: int = 2000):
+def stable_steps(lam, tableau=None, grid: int = 2000):
     """For each mode lambda, the largest h with |R(s h lambda)| <= 1 for every s in (0, 1]:
-    the step beyond which the explicit method amplifies that mode (on a grid of 1/2000 of
-    8 / |lambda|, past every explicit method's stability interval)."""
+    the step beyond which the explicit method (``tableau``; default: auto's, Tsit5) amplifies
+    that mode (on a grid of 1/2000 of 8 / |lambda|, past every explicit method's stability
+    interval)."""
+    tableau = SOLVERS[AUTO_EXPLICIT](None).tableau if tableau is None else tableau
     lam = np.atleast_1d(np.asarray(lam, dtype=complex))
     s = np.linspace(8.0 / grid, 8.0, grid)
     z = s[None, :] * (lam / np.abs(lam))[:, None]

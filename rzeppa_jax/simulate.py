@@ -16,8 +16,8 @@ import equinox as eqx
 import jax
 
 from . import _stored
-from .dynamic import SOLVERS as SOLVERS
 from .integrators import INTEGRATORS as INTEGRATORS
+from .integrators import SOLVERS as SOLVERS
 from .dynamic import SolverSettings as SolverSettings
 from .dynamic import initial_state as initial_state
 from .errors import Errors

@@ -12,7 +12,7 @@ from rzeppa_jax import integrators
 from rzeppa_jax.integrators import (AUTO_IMPLICIT_GAIN, auto_integrator, choose,
                                     explicit_steps_per_revolution, stable_steps)
 
-RPM = 2 * np.pi / 60
+RPM = rz.RPM
 GRID = 8.0 / 2000  # stable_steps' resolution in h |lambda|: it returns the last stable point
 
 
