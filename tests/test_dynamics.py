@@ -150,3 +150,33 @@ def test_the_starts_reverse_pass_equals_differentiating_through_the_solvers():
              for f in (own, through_solvers)]
     for a, b in zip(*grads):
         np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8 * float(jnp.max(jnp.abs(b))))
+
+
+def test_the_starts_path_acceleration_is_the_second_derivative_of_the_path():
+    """z'' of the start (dynamic._path_terms: G_z z'' = -G_ss with G_ss the central difference
+    of the exact first derivative along the path, step h = PATH_STEP) against the exact second
+    derivative (nested forward-mode), on the ideal joint and the groove-radius error (the
+    largest difference of the paper's cases).  Bound: the central difference's truncation
+    h^2/6 |G_ssss| / |G_ss|, with the path's content up to order 12 of the input angle
+    (|G_ssss| <= 12^2 |G_ss|): 2.4e-9 relative at h = 1e-5; round-off eps |G_s| / h is
+    ~1e-11 of it."""
+    from rzeppa_jax import dynamic
+
+    bound = dynamic.PATH_STEP**2 * 12**2 / 6
+
+    @jax.jit
+    def both(errors):
+        model = make_model(rz.JointParams(), errors, jnp.asarray(15 * rz.DEG))
+        th = jnp.zeros(())
+        (x1, zvel, zacc, _), _, lu = dynamic._solve_start(model, th, 1e-12, 1e-9, 256)
+
+        def along(s):
+            return dynamic._g(model, th + s, x1 + s * zvel)
+
+        g_ss = jax.jvp(lambda s: jax.jvp(along, (s,), (1.0,))[1], (0.0,), (1.0,))[1]
+        return zacc, -jax.scipy.linalg.lu_solve(lu, g_ss)
+
+    for case in ("ideal", "groove_radius"):
+        zacc, exact = both(rz.PAPER_CASES[case]())
+        rel = float(jnp.max(jnp.abs(zacc - exact)) / jnp.max(jnp.abs(exact)))
+        assert rel < bound, (case, rel)
