@@ -2,24 +2,28 @@
 against a forward simulation and against central finite differences over all 30 errors, in
 the same run; and the reverse pass's memory for several checkpoint counts.
 
-    python experiments/bench_sensitivity.py [--repeats 3] [--checkpoints none,max,64]
+    python experiments/bench_sensitivity.py [--repeats 9] [--checkpoints none,max,64]
         [--no-accuracy] [--xla-default]
 
 The paper's flatness error at 15 deg, ``sensitivity.GRADIENT_SETTINGS`` (Tsit5, 8448
-constant steps per revolution).  The forward run is the same simulation and metric without
-the gradient.  Finite differences: 60 forward runs (central, one pair per error), timed as
-one loop.  Memory: XLA's own accounting of the compiled program (``memory_analysis``:
+constant steps per revolution). The forward run is the same simulation and metric without
+the gradient. Finite differences: 60 forward runs (central, one pair per error), timed as
+one loop. Memory: XLA's own accounting of the compiled program (``memory_analysis``:
 temporaries + arguments + outputs), which is the peak the reverse pass needs on top of the
-process.  Medians of ``--repeats`` runs after the compile run.  ``--checkpoints``: "none"
-is diffrax's default (about sqrt(2 max_steps) stored states, each step recomputed at most
-once), "max" stores every step.  The XLA flag of the command line (rzeppa_jax/_xla.py) is set
-unless ``--xla-default``.
+process. Medians of ``--repeats`` rounds after the compile run, each round running the
+forward program and every value-and-gradient program once (round-robin: this machine's speed
+drifts by up to 2x within minutes, and blocks of repeats per program had put the same two
+programs 1.8x apart either way in three runs; interleaved they were equal).
+``--checkpoints``: "none" is diffrax's default (about sqrt(2 max_steps) stored states, each
+step recomputed at most once), "max" stores every step. The XLA flag of the command line
+(rzeppa_jax/_xla.py) is set unless ``--xla-default``.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import statistics
 import time
 
 import equinox as eqx
@@ -30,7 +34,6 @@ import rzeppa_jax as rz
 from rzeppa_jax import sensitivity as sz
 from rzeppa_jax.simulate import _simulate
 
-from bench_quasistatic import timed  # noqa: E402  (same folder; median of repeats)
 
 
 def _mib(compiled) -> float:
@@ -41,7 +44,7 @@ def _mib(compiled) -> float:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--checkpoints", default="none,max")
     ap.add_argument("--no-accuracy", action="store_true",
                     help="skip the comparison with the adaptive rtol-1e-10 reference")
@@ -64,9 +67,7 @@ def main():
     t0 = time.perf_counter()
     fwd_c = fwd.lower(errors, base).compile()
     fwd_compile = time.perf_counter() - t0
-    _, fwd_t = timed(lambda: fwd_c(errors, base), repeats=args.repeats)
-    print(f"forward: compile {fwd_compile:.1f} s, run {fwd_t:.2f} s, "
-          f"memory {_mib(fwd_c):.1f} MiB", flush=True)
+    print(f"forward: compile {fwd_compile:.1f} s, memory {_mib(fwd_c):.1f} MiB", flush=True)
 
     # Accuracy of the constant-step solution: the metric against adaptive Tsit5 at rtol 1e-10
     # (same start, same output grid), for the paper's three errors and errors 3-5x larger.
@@ -101,18 +102,34 @@ def main():
     fd_t = time.perf_counter() - t0
     print(f"finite differences (60 forward runs): {fd_t:.1f} s", flush=True)
 
-    rows = []
     design = sz.Design(params.groove_inclination, params.pressure_angle, jnp.asarray(beta))
+    programs = {"forward": lambda: fwd_c(errors, base)}
+    compiled = {}
     for ck in args.checkpoints.split(","):
         k = None if ck == "none" else base.max_steps if ck == "max" else int(ck)
         settings = dataclasses.replace(base, checkpoints=k)
         t0 = time.perf_counter()
         vg = sz._value_and_grad.lower(params, errors, design, settings, w, 1e-6).compile()
-        comp = time.perf_counter() - t0
-        _, t = timed(lambda: vg(params, errors, design, settings, w, 1e-6),
-                     repeats=args.repeats)
-        rows.append((ck, comp, t, _mib(vg)))
-        print(rows[-1], flush=True)
+        compiled[ck] = (time.perf_counter() - t0, _mib(vg))
+        programs[ck] = lambda vg=vg, settings=settings: vg(params, errors, design, settings,
+                                                           w, 1e-6)
+        print(f"value and gradient, checkpoints {ck}: compile {compiled[ck][0]:.1f} s",
+              flush=True)
+    # Round-robin: every program once per round, so that the machine's drift (large here)
+    # falls on all of them alike; medians over the rounds.
+    runs = {name: [] for name in programs}
+    for f in programs.values():
+        jax.block_until_ready(f())
+    for _ in range(args.repeats):
+        for name, f in programs.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f())
+            runs[name].append(time.perf_counter() - t0)
+    fwd_t = statistics.median(runs["forward"])
+    rows = [(ck, comp, statistics.median(runs[ck]), mem) for ck, (comp, mem) in compiled.items()]
+    for name, r in runs.items():
+        print(f"{name}: median {statistics.median(r):.2f} s, runs {[round(x, 2) for x in r]}",
+              flush=True)
 
     print(f"\nSensitivities, paper's flatness error, beta 15 deg, Tsit5 {base.fixed_steps} "
           f"constant steps; medians of {args.repeats} runs\n")
@@ -125,7 +142,6 @@ def main():
     for ck, comp, t, mem in rows:
         print(f"| value and gradient (30 errors + 3 design) | {ck} | {comp:.0f} | {t:.2f} | "
               f"{t / fwd_t:.2f} | {t / fd_t:.3f} ({fd_t / t:.0f}x faster) | {mem:.2f} |")
-
 
     print(f"\nConstant {base.fixed_steps} steps vs adaptive Tsit5 rtol 1e-10, RMS irregularity\n")
     print("| errors | RMS constant steps | RMS reference | relative difference |")

@@ -10,7 +10,9 @@ of the implicit Kvaerno4, which was faster, and which one ``auto`` takes.
 
 Prints compile time, median run time per revolution, steps, and the max error of the
 irregularity over the revolution against a tight Tsit5 reference (rtol 1e-10), and the ratios
-to the default.  Medians, because this machine is shared and noisy.
+to the default.  Medians, because this machine is shared and noisy.  The XLA flags of the
+command line (rzeppa_jax/_xla.py) are set, so that the figures are those of ``rzeppa
+simulate``, unless ``--xla-default``.
 """
 
 from __future__ import annotations
@@ -90,7 +92,11 @@ def main():
     ap.add_argument("--damping", default="0.05",
                     help="with --speeds: comma-separated contact damping ratios (default the "
                     "paper's 0.05)")
+    ap.add_argument("--xla-default", action="store_true",
+                    help="leave XLA's CPU flags at their defaults (the command line sets them)")
     args = ap.parse_args()
+    if not args.xla_default:
+        print(f"XLA flags set: {rz.use_measured_cpu_flags()}", flush=True)
     if args.speeds:
         return speeds(args)
     params = rz.JointParams()

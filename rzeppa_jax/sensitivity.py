@@ -4,12 +4,12 @@ manufacturing errors and to the nominal design, from one reverse pass through
 
 The start of each simulation (the static equilibrium at t = 0 and its dynamic correction,
 optimistix solves) is differentiated by the implicit function theorem through its conditions
-(``dynamic._start``'s own reverse rule), not through the solvers.  ``GRADIENT_SETTINGS``
-integrate with constant steps: diffrax does not differentiate the step-size controller's decisions, so with
-adaptive steps the gradient would be that of the solution on a frozen step sequence, while the
-function itself jumps whenever a step is accepted differently; with constant steps the metric
-is a smooth function of every input and the gradient is its exact derivative (tests: central
-finite differences, the Taylor remainder).
+(``dynamic._start``'s own reverse rule), not through the solvers. ``GRADIENT_SETTINGS``
+integrate with constant steps: diffrax does not differentiate the step-size controller's
+decisions, so with adaptive steps the gradient would be that of the solution on a frozen
+step sequence, while the function itself jumps whenever a step is accepted differently; with
+constant steps the metric is a smooth function of every input and the gradient is its exact
+derivative (tests: central finite differences, the Taylor remainder).
 
 One compiled program serves every metric and every component: it returns the gradient of
 ``weights . metric_vector`` for a weight vector that is an ordinary (traced) input.
@@ -48,7 +48,10 @@ N_METRICS = _IM + MAX_ORDER
 # adaptive solution at rtol 1e-7 scatter by 1e-2 .. 1 relative).  8448 steps per revolution
 # hold the RMS within 3.4e-6 of an rtol-1e-10 adaptive reference for the paper's errors and
 # for 1 mm flatness / 2 deg inclination ones (experiments/bench_sensitivity.py,
-# docs/guides/sensitivity.md).
+# docs/guides/sensitivity.md).  diffrax's default checkpoints (about sqrt(2 max_steps)
+# stored states, each step recomputed once): storing every step instead ran at the same
+# speed when both programs were run interleaved (4.17 against 4.16 s, medians of 9,
+# 2026-12-25; single runs of experiments/bench_sensitivity.py had favoured either).
 GRADIENT_SETTINGS = SolverSettings(
     solver="tsit5", settle_revolutions=0, measure_revolutions=1, samples_per_revolution=64,
     fixed_steps=8448, max_steps=8448 + 16, checkpoints=None,
