@@ -91,7 +91,7 @@ class SolverSettings(AbstractSolutionPath):
         states and recomputes the rest; ``max_steps`` stores every step (nothing
         recomputed); None is diffrax's default, about sqrt(2 max_steps) states, so that each
         step is recomputed at most once (docs/guides/sensitivity.md has the measured
-        trade-off: the same speed, 1/14 of the memory, on the sensitivity program).
+        trade-off on the sensitivity program: 0-10 % slower, 1/14 of the memory).
     fixed_steps: if set, that many constant steps per revolution instead of step-size
         control (rtol / atol then unused): the solution is then a smooth function of every
         input, so its reverse-mode gradient is the exact derivative of the very function

@@ -49,9 +49,9 @@ N_METRICS = _IM + MAX_ORDER
 # hold the RMS within 3.4e-6 of an rtol-1e-10 adaptive reference for the paper's errors and
 # for 1 mm flatness / 2 deg inclination ones (experiments/bench_sensitivity.py,
 # docs/guides/sensitivity.md).  diffrax's default checkpoints (about sqrt(2 max_steps)
-# stored states, each step recomputed once): storing every step instead ran at the same
-# speed when both programs were run interleaved (4.17 against 4.16 s, medians of 9,
-# 2026-12-25; single runs of experiments/bench_sensitivity.py had favoured either).
+# stored states, each step recomputed once): storing every step instead ran 0-10 % faster
+# when both programs were timed round-robin (4.17 against 4.16 s and 3.31 against 3.70 s,
+# medians of 9, experiments/bench_sensitivity.py, 2026-12-25) for 14x the buffers.
 GRADIENT_SETTINGS = SolverSettings(
     solver="tsit5", settle_revolutions=0, measure_revolutions=1, samples_per_revolution=64,
     fixed_steps=8448, max_steps=8448 + 16, checkpoints=None,
