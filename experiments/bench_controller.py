@@ -24,8 +24,8 @@ import rzeppa_jax as rz
 from rzeppa_jax.dynamics import NQ, make_model
 from rzeppa_jax.simulate import STATE_SCALE, initial_state, vector_field
 
-REV = 2 * np.pi
-TS = jnp.linspace(0.0, REV, 73)
+from bench_simulate import REV, TS  # noqa: E402  (same folder: the same revolution and grid)
+
 # (pcoeff, icoeff): the package's 0.3 / 0.4 first, then pure integral and nearby PI settings
 SETTINGS = ((0.3, 0.4), (0.0, 1.0), (0.0, 0.7), (0.2, 0.3), (0.4, 0.3), (0.1, 0.3), (0.2, 0.4))
 
@@ -34,7 +34,7 @@ SETTINGS = ((0.3, 0.4), (0.0, 1.0), (0.0, 0.7), (0.2, 0.3), (0.4, 0.3), (0.1, 0.
 def run(model, z0, pcoeff, icoeff, rtol, atol):
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field), diffrax.Tsit5(), 0.0, REV, 1e-3, z0, args=model,
-        saveat=diffrax.SaveAt(ts=TS),
+        saveat=diffrax.SaveAt(ts=jnp.asarray(TS)),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff,
                                                   icoeff=icoeff),
         max_steps=100_000, throw=False)

@@ -34,6 +34,7 @@ import rzeppa_jax as rz
 from rzeppa_jax import sensitivity as sz
 from rzeppa_jax.simulate import _simulate
 
+from _timing import alternate  # noqa: E402  (same folder: programs timed round-robin)
 
 
 def _mib(compiled) -> float:
@@ -115,16 +116,9 @@ def main():
                                                            w, 1e-6)
         print(f"value and gradient, checkpoints {ck}: compile {compiled[ck][0]:.1f} s",
               flush=True)
-    # Round-robin: every program once per round, so that the machine's drift (large here)
-    # falls on all of them alike; medians over the rounds.
-    runs = {name: [] for name in programs}
-    for f in programs.values():
+    for f in programs.values():  # the first call of each, outside the timing
         jax.block_until_ready(f())
-    for _ in range(args.repeats):
-        for name, f in programs.items():
-            t0 = time.perf_counter()
-            jax.block_until_ready(f())
-            runs[name].append(time.perf_counter() - t0)
+    runs = alternate(programs, repeats=args.repeats)  # round-robin; medians over the rounds
     fwd_t = statistics.median(runs["forward"])
     rows = [(ck, comp, statistics.median(runs[ck]), mem) for ck, (comp, mem) in compiled.items()]
     for name, r in runs.items():

@@ -276,25 +276,22 @@ PATH_STEP = 1e-5
 def _path_terms(model, theta0, x1, zvel, zacc):
     """G_z z'' + d2/ds2 G(x1 + s z', theta0 + s): zero on the quasi-static path, whose second
     theta-derivative z'' it defines (G_z z'' = -G_ss).  G_ss is the central difference of the
-    exact first derivative along the path, (G_s(h) - G_s(-h)) / 2h with h = PATH_STEP, so the
-    condition holds first derivatives of the equations of motion and its reverse pass second
-    ones, not the third derivatives of G_ss itself (measured on the start's value and
+    exact first derivative along the path (``_path_velocity`` at s = +-h, h = PATH_STEP), so
+    the condition holds first derivatives of the equations of motion and its reverse pass
+    second ones, not the third derivatives of G_ss itself (measured on the start's value and
     gradient, one after the other on this 2-core machine: traced and lowered in 13.2 s
     against 20.5 s, compiled in 57.1 s against 65.4 s, 26.3 M characters of HLO against
-    29.1 M); z'' differs from the exact derivative's by ~1e-9
-    relative (a test), and the start stays a smooth function, differentiated exactly."""
-    def along(s):
-        return jax.jvp(lambda u: _g(model, theta0 + u, x1 + u * zvel), (s,),
-                       (jnp.ones(()),))[1]
-
+    29.1 M); z'' differs from the exact derivative's by ~1e-9 relative (a test), and the
+    start stays a smooth function, differentiated exactly."""
     h = jnp.asarray([PATH_STEP, -PATH_STEP])
-    g_s = jax.vmap(along)(h)
+    g_s = jax.vmap(lambda s: _path_velocity(model, theta0 + s, x1 + s * zvel, zvel))(h)
     g_ss = (g_s[0] - g_s[1]) / (2.0 * PATH_STEP)
     return jax.jvp(lambda z: _g(model, theta0, z), (x1,), (zacc,))[1] + g_ss
 
 
 def _path_velocity(model, theta0, x1, zvel):
-    """G_z z' + G_theta: the first theta-derivative of G along x1 + s z'."""
+    """G_z z' + G_theta: the first theta-derivative of G along x1 + s z' (G_theta alone
+    for z' = 0)."""
     return jax.jvp(lambda s: _g(model, theta0 + s, x1 + s * zvel), (jnp.zeros(()),),
                    (jnp.ones(()),))[1]
 
@@ -333,8 +330,7 @@ def _solve_start(model, theta0, rtol, atol, max_steps):
 
     jac = jax.jacfwd(g)(x1, theta0)
     lu = jax.scipy.linalg.lu_factor(jac)  # one factorisation: z', z'' and the reverse pass
-    g_theta = jax.jvp(lambda th: g(x1, th), (theta0,), (jnp.ones_like(theta0),))[1]
-    zvel = -jax.scipy.linalg.lu_solve(lu, g_theta)
+    zvel = -jax.scipy.linalg.lu_solve(lu, _path_velocity(model, theta0, x1, jnp.zeros_like(x1)))
     zacc = -jax.scipy.linalg.lu_solve(lu, _path_terms(model, theta0, x1, zvel,
                                                       jnp.zeros_like(x1)))
 
