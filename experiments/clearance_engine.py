@@ -1,16 +1,22 @@
-"""The clearance contact model on the batched quasi-static engine against the per-joint one,
-same joints, same run; and, with ``--radius-scan``, what one groove-radius error does to it.
+"""The clearance contact model on the batched quasi-static engine against its chain starts
+before 2026-12-25 and against the per-joint engine, same joints, same run; and, with
+``--radius-scan``, what one groove-radius error does to it.
 
     python experiments/clearance_engine.py                 # 64 joints, chunks of 16, 15 deg
-    python experiments/clearance_engine.py --n 128 --chunk 32
+    python experiments/clearance_engine.py --n 128 --chunk 32 --repeats 5
     python experiments/clearance_engine.py --radius-scan
 
 Population: the paper's error sizes as tolerances (``ToleranceSpec.paper``), seed 0, default
-play (``ClearanceContact()``).  Each engine's chunk program is compiled first (timed apart),
-then the chunks run one at a time (the batched engine's clearance chunks hold LAPACK's
-solves, as the per-joint engine's do: ``distributed.chunk_threads``); printed: joints a minute
-of each, the ratio, the joints each could not converge, and the largest difference of the
-irregularities, relative to each joint's peak-to-peak, where both converged.
+play (``ClearanceContact()``).  Engines: "batched" (the package's: each chain started from the
+nominal joint's root, ``qs_sweep.nominal_starts``), the same with every chain started by the
+per-joint trust region from the ideal kinematics (the package's before 2026-12-25,
+``trust_region_starts`` below, patched in while its program is traced), and "per-joint".
+Each engine's chunk program is compiled first (timed apart), then every engine runs the n
+joints, one chunk at a time, in turn, ``--repeats`` rounds (the machine's speed moves all of
+them); printed: joints a minute of each (median), the ratio to the per-joint engine in the
+first round, the joints each could not converge, and the largest difference of the
+irregularities from the per-joint engine's, relative to each joint's peak-to-peak, where both
+converged.
 
 ``--radius-scan``: the ideal joint with one inner groove's medial radius off by +-e and one
 outer groove's by -e (e = 5 um to 0.1 mm), the largest ball load and the peak-to-peak: a
@@ -26,48 +32,88 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
 import rzeppa_jax as rz
 from rzeppa_jax import montecarlo as mc
-from rzeppa_jax import study
+from rzeppa_jax import qs_batched, qs_sweep, study
 from rzeppa_jax.contact import ClearanceContact
 from rzeppa_jax.kinematics import make_model
 from rzeppa_jax.units import MM
 
 
-def engines(n, chunk, beta_deg):
+def trust_region_starts(models, settings, theta0):
+    """The batched engine's chain starts before 2026-12-25 (``qs_sweep.chain_starts`` then):
+    every lane's root by the per-joint engine's trust region from the ideal kinematics, with
+    the balls seated in their play (38-256 steps a lane, in lockstep)."""
+    def one(model, th):
+        z, result, _ = settings._start_root(model, th)
+        jac = qs_batched.value_and_jacobian(settings._residual, z, th, model)[1]
+        v = -qs_batched.pivoted_solve(jac[:, :-1], jac[:, -1])
+        return z, v, (result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(v))
+
+    z, v, ok = jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None))(
+        jax.lax.stop_gradient(models), theta0)
+    return z, v, ok, False
+
+
+ENGINES = {  # name: (QuasiStaticSettings.engine, what is patched while its program is traced)
+    "batched": ("batched", {}),
+    "batched before 2026-12-25 (trust-region starts)": (
+        "batched", {"chain_starts": trust_region_starts}),
+    "per-joint": ("per-joint", {}),
+}
+
+
+def _patched(patch):
+    """Set the attributes of qs_sweep that ``patch`` names; returns what to restore."""
+    before = {k: getattr(qs_sweep, k) for k in patch}
+    for k, v in patch.items():
+        setattr(qs_sweep, k, v)
+    return before
+
+
+def engines(n, chunk, beta_deg, repeats):
+    """Each engine's chunk program compiled (timed apart), then the chunks of every engine
+    in turn, ``repeats`` rounds: the median time of each engine's pass over the n joints."""
     spec = mc.ToleranceSpec.paper()
     xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(0), i)))(
         jnp.arange(n))
     params = rz.JointParams(contact=ClearanceContact())
-    out = {}
-    for engine in ("batched", "per-joint"):
+    progs, out = {}, {}
+    for name, (engine, patch) in ENGINES.items():
         settings = rz.QuasiStaticSettings(engine=engine)
 
         def run(x, settings=settings):
             models = jax.vmap(lambda e: make_model(params, spec.scale(e), beta_deg * rz.DEG))(x)
             return settings.irregularity_batch(models)
 
+        before = _patched(patch)  # traced now, in this program only
         t = time.perf_counter()
-        prog = jax.jit(run).lower(jax.tree.map(lambda a: a[:chunk], xi)).compile()
-        compile_s = time.perf_counter() - t
-        t = time.perf_counter()
-        rs, oks = [], []
-        for i in range(0, n, chunk):
-            r, ok = jax.block_until_ready(prog(jax.tree.map(lambda a: a[i:i + chunk], xi)))
-            rs.append(np.asarray(r))
-            oks.append(np.asarray(ok))
-        run_s = time.perf_counter() - t
-        out[engine] = (np.concatenate(rs), np.concatenate(oks), run_s)
-        failed = n - int(out[engine][1].sum())
-        print(f"{engine}: compile {compile_s:.1f} s, run {run_s:.1f} s, "
-              f"{60 * n / run_s:.0f} joints/min, not converged {failed}", flush=True)
-    (rb, okb, tb), (rp, okp, tp) = out["batched"], out["per-joint"]
-    both = okb & okp
-    diff = np.abs(rb - rp).max(axis=1) / np.ptp(rp, axis=1)
-    print(f"batched over per-joint: {tp / tb:.2f}x; where both converged ({int(both.sum())}), "
-          f"largest |r difference| / peak-to-peak {diff[both].max():.2e}; not converged: "
-          f"batched {np.nonzero(~okb)[0].tolist()}, per-joint {np.nonzero(~okp)[0].tolist()}")
+        progs[name] = jax.jit(run).lower(jax.tree.map(lambda a: a[:chunk], xi)).compile()
+        _patched(before)
+        print(f"{name}: compile {time.perf_counter() - t:.1f} s", flush=True)
+    times = {name: [] for name in progs}
+    for _ in range(repeats):
+        for name, prog in progs.items():
+            t = time.perf_counter()
+            rs, oks = [], []
+            for i in range(0, n, chunk):
+                r, ok = jax.block_until_ready(prog(jax.tree.map(lambda a: a[i:i + chunk], xi)))
+                rs.append(np.asarray(r))
+                oks.append(np.asarray(ok))
+            times[name].append(time.perf_counter() - t)
+            out[name] = (np.concatenate(rs), np.concatenate(oks))
+    ref_r, ref_ok = out["per-joint"]
+    for name, (r, ok) in out.items():
+        run_s = float(np.median(times[name]))
+        both = ok & ref_ok
+        diff = np.abs(r - ref_r).max(axis=1) / np.ptp(ref_r, axis=1)
+        print(f"{name}: {60 * n / run_s:.0f} joints/min (median of {repeats}), "
+              f"{times['per-joint'][0] / times[name][0]:.2f}x per-joint in round 1, "
+              f"not converged {np.nonzero(~ok)[0].tolist()}, largest |r - per-joint's| / "
+              f"peak-to-peak where both converged ({int(both.sum())}): "
+              f"{diff[both].max():.2e}", flush=True)
 
 
 def radius_scan(beta_deg):
@@ -94,13 +140,14 @@ def main():
     ap.add_argument("--n", type=int, default=64)
     ap.add_argument("--chunk", type=int, default=16)
     ap.add_argument("--beta", type=float, default=15.0, help="articulation [deg]")
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--radius-scan", action="store_true")
     args = ap.parse_args()
     print(f"XLA flags set: {rz.use_measured_cpu_flags()}", flush=True)
     if args.radius_scan:
         radius_scan(args.beta)
     else:
-        engines(args.n, args.chunk, args.beta)
+        engines(args.n, args.chunk, args.beta, args.repeats)
 
 
 if __name__ == "__main__":

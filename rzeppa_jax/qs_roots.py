@@ -20,7 +20,7 @@ from .state import STATE_SCALE
 class WrittenOutLU(lx.AbstractLinearSolver):
     """lineax's LU with ``qs_batched.pivoted_solve``'s written-out elimination instead of
     LAPACK's (whose kernels deadlock two at a time in jaxlib 0.10.2), for optimistix's solvers
-    in a program whose chunks run side by side (``qs_sweep.trust_region_starts``).  Square,
+    in a program whose chunks run side by side (``qs_sweep.nominal_starts``).  Square,
     nonsingular matrices of one array in and out (the quasi-static Jacobian)."""
 
     def init(self, operator, options):

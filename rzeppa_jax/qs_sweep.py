@@ -28,9 +28,8 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
-from .kinematics import TWIST, Model
-from .qs_batched import (Passes, _angle_order, _continue, angles, pivoted_solve,
-                         value_and_jacobian)
+from .kinematics import TWIST, Model, make_model
+from .qs_batched import Passes, _angle_order, _continue, angles, pivoted_solve
 from .state import start_guess
 
 # Two roots of one equilibrium differ by Newton's tolerance (atol + rtol |z|: at most 1e-5
@@ -47,29 +46,47 @@ _SWEEP, _REPAIR, _REFINE, _DONE = 0, 1, 2, 3
 
 def chain_starts(models: Model, settings, theta0):
     """Each chain's start at its first angle theta0, for ``_continue``: (z, z', started,
-    damped): the trust region's roots where the contact model asks (``trust_region_starts``;
-    not damped: confirmed), else its guess for the damped search (z' = 0, all started)."""
-    if models.contact.hints.trust_region_start:
-        return (*trust_region_starts(models, settings, theta0), False)
+    damped): the nominal joint's roots where the contact model asks (``nominal_starts``;
+    not damped: Newton from there), else its guess for the damped search (z' = 0, all
+    started)."""
+    if models.contact.hints.nominal_start:
+        return (*nominal_starts(models, settings, theta0), False)
     z = jax.vmap(jax.vmap(start_guess, in_axes=(None, 0)), in_axes=(0, None))(models, theta0)
     return z, jnp.zeros_like(z), jnp.ones(z.shape[:2], bool), True
 
 
-def trust_region_starts(models: Model, settings, theta0):
-    """(z, z', converged) (joints, chains, ...) at each chain's first angle ``theta0`` by the
-    per-joint engine's search (``settings._start_root``: trust region, then Newton), forward
-    only, where the contact model asks (``SolverHints.trust_region_start``): from balls in
-    their play the damped search's Marquardt scaling (diag J^T J, 1e-10 in a ball's soft
-    directions) stalls, passing the step test at |G| = 5e-4 to 0.5 N m (clearance model)."""
-    def one(model, th):
-        z, result, _ = settings._start_root(model, th)  # no LAPACK
-        jac = value_and_jacobian(settings._residual, z, th, model)[1]
-        v = -pivoted_solve(jac[:, :-1], jac[:, -1])
-        good = (result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(v))
-        return z, v, good
+def nominal(models: Model) -> Model:
+    """The batch's first joint with its errors set to zero: the nominal joint (a batch of a
+    Monte Carlo or an allocation shares its params and articulation)."""
+    first = jax.tree.map(lambda x: x[0], models)
+    return make_model(first.params, jax.tree.map(jnp.zeros_like, first.errors), first.beta)
 
-    return jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None))(
-        jax.lax.stop_gradient(models), theta0)
+
+def nominal_starts(models: Model, settings, theta0):
+    """(z, z', found) (joints, chains, ...) at each chain's first angle ``theta0``, where the
+    contact model asks (``SolverHints.nominal_start``): the nominal joint's roots there, by
+    the per-joint engine's search (``settings._start_root``: trust region, then Newton; one
+    lane a chain), for every joint, with z' = 0; the continuation's first step (not damped)
+    then takes each joint to its own root by Newton's passes from it (plain, steps capped).
+    From balls in their play (``state.start_guess``) the batched engine's damped search
+    stalls (its Marquardt scaling, diag J^T J, is 1e-10 in a ball's soft directions: it
+    passed the step test at |G| = 5e-4 to 0.5 N m, clearance model), and the trust region
+    from there took 38-256 steps a lane (median 90, 16 joints of the paper's tolerances, 15
+    deg; 128 lanes in lockstep with the slowest); Newton from the nominal roots took a
+    median of 25 passes, 37 at the 90th percentile, the roots the same to 4e-6 units at the
+    99th (2026-12-25).  A start that does not converge there fails the first angle: where
+    the model asks (``check_chain_starts``) the chain runs again from the chain before it
+    (``revolution``), else the joint is flagged."""
+    ideal = nominal(jax.lax.stop_gradient(models))
+
+    def one(th):
+        z, result, _ = settings._start_root(ideal, th)  # no LAPACK
+        return z, result == optx.RESULTS.successful
+
+    z, found = jax.vmap(one)(theta0)
+    lanes = (jax.tree.leaves(models)[0].shape[0], theta0.shape[0])
+    z = jnp.broadcast_to(z, lanes + z.shape[-1:])
+    return z, jnp.zeros_like(z), jnp.broadcast_to(found, lanes)
 
 
 def grid(settings):
@@ -197,4 +214,4 @@ def sweep(models: Model, settings, atol, roots: bool = False, path: bool = False
     return r, ok, its
 
 
-__all__ = ["chain_starts", "grid", "revolution", "sweep", "trust_region_starts"]
+__all__ = ["chain_starts", "grid", "nominal", "nominal_starts", "revolution", "sweep"]

@@ -120,9 +120,26 @@ def test_global_statics(statics, case):
     np.testing.assert_allclose(float(metrics.mean(outer)), c2, rtol=1e-5)
 
 
+def test_the_nominal_joint_is_the_batchs_first_without_its_errors():
+    """``qs_sweep.nominal``, where the batched engine's chains start on this model: the
+    batch's first joint with every error zero is the ideal joint of the same params and
+    articulation, leaf for leaf (the same arithmetic on the same inputs: exactly)."""
+    from rzeppa_jax import qs_sweep
+
+    params = rz.JointParams(contact=ClearanceContact())
+    beta = 12.0 * rz.DEG
+    models = jax.tree.map(lambda *x: jnp.stack(x), *[
+        make_model(params, ERRORS[k](), beta) for k in ("flatness", "population_1")])
+    got, want = qs_sweep.nominal(models), make_model(params, rz.Errors(), beta)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_batched_engine_finds_the_per_joint_roots(statics):
-    """Monte Carlo's batched engine (``qs_batched``: each chain started by the per-joint
-    trust region, then Newton with steps capped at ``MAX_NEWTON_STEP``) on the ideal joint,
+    """Monte Carlo's batched engine (``qs_batched``: each chain started by Newton from the
+    nominal joint's root there, then Newton with steps capped at ``MAX_NEWTON_STEP``) on the
+    ideal joint,
     the paper's flatness error (balls lifting off in their play) and two joints of the
     paper's tolerances' population (where the engine's own damped start "converged" to
     points 0.2-3.8 peak-to-peaks off, measured), default play, 15 deg, pure statics: the

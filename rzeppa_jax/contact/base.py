@@ -27,9 +27,10 @@ class SolverHints(eqx.Module):
     trust_region_steps: the trust region's step budget, in multiples of ``max_steps``.
     continuation_trust_region: run the trust region from each continuation predictor too
         (for contacts that open and close between two angles), not only from the start.
-    trust_region_start: the batched quasi-static engine starts each chain by the per-joint
-        engine's trust region (``qs_sweep.trust_region_starts``) instead of its own damped
-        search (its linear solves written out, ``qs_roots.WrittenOutLU``: no LAPACK).
+    nominal_start: the batched quasi-static engine starts each chain from the nominal
+        joint's root (the per-joint engine's trust region, its linear solves written out,
+        ``qs_roots.WrittenOutLU``: no LAPACK), by Newton (``qs_sweep.nominal_starts``),
+        instead of its own damped search from the ideal kinematics.
     max_newton_step: the longest step the batched quasi-static engine's Newton passes take, in
         state units in any coordinate (``qs_batched``; None: no limit), for a model where a
         linearisation can be nearly singular (a ball floating in its play).
@@ -42,7 +43,7 @@ class SolverHints(eqx.Module):
     trust_region_atol: float = eqx.field(static=True, default=1e-4)
     trust_region_steps: int = eqx.field(static=True, default=1)
     continuation_trust_region: bool = eqx.field(static=True, default=False)
-    trust_region_start: bool = eqx.field(static=True, default=False)
+    nominal_start: bool = eqx.field(static=True, default=False)
     max_newton_step: float | None = eqx.field(static=True, default=None)
     check_chain_starts: bool = eqx.field(static=True, default=False)
 

@@ -395,11 +395,11 @@ class ClearanceContact(AbstractContactModel):
     # soft across the contact normals (NEWTON_ATOL); seated balls need a looser trust region
     # and 4x its steps (40-70 at 15 deg, against 10-25 for the springs); lift-off between two
     # angles can throw plain Newton off: the per-joint engine runs the trust region from each
-    # predictor (2-5 steps more), the batched one starts by it, then caps Newton's steps; a
+    # predictor (2-5 steps more), the batched one from the nominal root, capping its steps; a
     # ball loose in its play leaves more than one equilibrium at an angle: each chain's start
     # is checked against the chain before it (``qs_sweep``)
     hints = SolverHints(newton_atol=NEWTON_ATOL, trust_region_atol=1e-2, trust_region_steps=4,
-                        continuation_trust_region=True, trust_region_start=True,
+                        continuation_trust_region=True, nominal_start=True,
                         max_newton_step=MAX_NEWTON_STEP, check_chain_starts=True)
 
     def __check_init__(self):
