@@ -5,11 +5,11 @@ calls alternating: the speed ratio this noisy machine can resolve.
     python experiments/ab_qs_engine.py --rev 7e27526 --chunk 64 --population inclination
 
 ``rzeppa_jax/qs_batched.py`` as it was at ``--rev`` (``git show``; run from a clone) is loaded
-into the installed package as a second module, beside the current one, so both sweep the same
-joints with the same residual and settings; only the engine's loops differ (a revision whose
-qs_batched needs other modules than today's cannot be compared this way, nor one from
-2026-12-24 on, whose sweep is in ``qs_sweep``: today's sweep is compared with the revision's
-``qs_batched.sweep``).  Each call of one
+into the installed package as a second module, beside the current one, and from 2026-12-24 on
+(the sweep moved to ``qs_sweep``) the revision's ``qs_sweep.py`` too, importing that
+``qs_batched``, so both sweep the same joints with the same residual and settings; only the
+engine's loops differ (a revision whose engine needs other modules than today's cannot be
+compared this way).  Each call of one
 is followed by a call of the other: the shared machine's speed, which moves 1.5-3x within
 minutes, moves both, and the median of the pairwise time ratios is the figure (with its
 quartiles); minima and medians of each are printed too.  Also printed: the largest difference
@@ -49,19 +49,32 @@ POPULATIONS = {
 }
 
 
-def load_revision(rev: str):
-    """qs_batched.py at ``rev``, as the module rzeppa_jax.qs_batched_<rev>."""
+def _load(rev: str, module: str, replace=()):
+    """rzeppa_jax/<module>.py at ``rev``, as the module rzeppa_jax.<module>_<rev>, with the
+    source's strings ``replace`` (old, new) replaced first."""
     root = pathlib.Path(__file__).resolve().parents[1]
-    source = subprocess.run(["git", "-C", str(root), "show", f"{rev}:rzeppa_jax/qs_batched.py"],
+    source = subprocess.run(["git", "-C", str(root), "show", f"{rev}:rzeppa_jax/{module}.py"],
                             check=True, capture_output=True, text=True).stdout
-    path = pathlib.Path(tempfile.mkdtemp()) / "qs_batched.py"
+    for old, new in replace:
+        source = source.replace(old, new)
+    path = pathlib.Path(tempfile.mkdtemp()) / f"{module}.py"
     path.write_text(source)
-    name = f"rzeppa_jax.qs_batched_{rev.replace('~', '_').replace('^', '_')}"
+    name = f"rzeppa_jax.{module}_{rev.replace('~', '_').replace('^', '_')}"
     spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+    loaded = importlib.util.module_from_spec(spec)
+    sys.modules[name] = loaded
+    spec.loader.exec_module(loaded)
+    return loaded
+
+
+def load_revision(rev: str):
+    """The sweep at ``rev``: its qs_batched (up to 2026-12-23, the sweep was there), or from
+    2026-12-24 on its qs_sweep, which imports the revision's qs_batched."""
+    batched = _load(rev, "qs_batched")
+    if hasattr(batched, "sweep"):
+        return batched
+    suffix = batched.__name__.rsplit(".", 1)[1]
+    return _load(rev, "qs_sweep", [("from .qs_batched import", f"from .{suffix} import")])
 
 
 def main():
@@ -78,9 +91,6 @@ def main():
     xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(0), i)))(
         jnp.arange(args.chunk))
     engines = {args.rev: load_revision(args.rev), "current": qs_sweep}
-    if not hasattr(engines[args.rev], "sweep"):
-        raise SystemExit(f"--rev {args.rev}: its qs_batched has no sweep (from 2026-12-24 on the "
-                         "sweep is qs_sweep's); give an earlier revision")
     programs = {}
     for name, module in engines.items():
         def run(xi, module=module):
@@ -90,7 +100,7 @@ def main():
         programs[name] = jax.jit(run).lower(xi).compile()
         print(f"{name}: compile {time.perf_counter() - t:.1f} s", flush=True)
     out = {k: jax.block_until_ready(f(xi)) for k, f in programs.items()}
-    (r0, ok0, p0), (r1, ok1, p1) = out[args.rev], out["current"]
+    (r0, ok0, _), (r1, ok1, _) = out[args.rev], out["current"]
     r0, r1 = np.asarray(r0), np.asarray(r1)
     print(f"{args.population}, {args.chunk} joints, {args.beta:g} deg: converged "
           f"{int(np.sum(ok0))} / {int(np.sum(ok1))}; largest |r difference| / peak-to-peak "

@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import argparse
 
+import equinox as eqx
 import jax
 import numpy as np
 
 import rzeppa_jax as rz
 from rzeppa_jax import montecarlo as mc
+from rzeppa_jax.distributed import chunk_threads, side_by_side
 from rzeppa_jax.quasistatic import irregularity
 
 from bench_quasistatic import timed  # noqa: E402  (same folder; median of repeats)
@@ -49,6 +51,9 @@ def main():
                     help="quasi-static engines, comma-separated, of: " + ", ".join(VARIANTS))
     ap.add_argument("--gradients", default="16,64",
                     help="the allocation program's chunk sizes, comma-separated ('' skips it)")
+    ap.add_argument("--clearance", default="16",
+                    help="the clearance model's chunk sizes, comma-separated ('' skips it)")
+    ap.add_argument("--n-clearance", type=int, default=64)
     args = ap.parse_args()
     # the command line's XLA flags (rzeppa_jax._xla), before the first computation
     print(f"XLA flags set: {rz.use_measured_cpu_flags()}", flush=True)
@@ -90,7 +95,21 @@ def main():
             rows.append(("quasi-static", f"{engine} engine, chunk {c}", c, comp, rate,
                          rate / loop_rate, rate / dense[c] if c in dense else None))
             print(rows[-1], flush=True)
+            threads = chunk_threads(params, st)
+            if threads > 1:  # as `rzeppa montecarlo` runs them: one chunk a core
+                blocks = [idx[i:i + c] for i in range(0, args.n, c)]
+
+                def run_side(ev=ev, blocks=blocks, threads=threads):
+                    return side_by_side(lambda b: ev(key, b)["peak_to_peak"], blocks, threads)
+
+                _, med = timed(run_side, repeats=args.repeats)
+                rate = args.n / med * 60
+                rows.append(("quasi-static", f"{engine} engine, chunk {c}, {threads} chunks "
+                             "side by side", c, 0.0, rate, rate / loop_rate,
+                             rate / dense[c] if c in dense else None))
+                print(rows[-1], flush=True)
     _gradient_rows(rows, args, params, beta, spec, key, loop_rate)
+    _clearance_rows(rows, args, params, beta, spec, key, loop_rate)
     if args.qs_only:
         return _table(rows, args, 0)
 
@@ -138,6 +157,31 @@ def _gradient_rows(rows, args, params, beta, spec, key, loop_rate):
             side = f", {ev.threads} chunks side by side" if ev.threads > 1 else ""
             rows.append(("value + gradient", f"gradient at the roots: {how}, chunk {c}{side}", c,
                          comp, rate, rate / loop_rate, rate / dense[c]))
+            print(rows[-1], flush=True)
+
+
+def _clearance_rows(rows, args, params, beta, spec, key, loop_rate):
+    """The clearance contact model's value-only Monte Carlo (the batched engine, the default
+    play), one chunk at a time and side by side where its program allows (``chunk_threads``);
+    "x loop" is against the springs' Python loop, as every other row."""
+    from rzeppa_jax.contact import ClearanceContact
+
+    if not args.clearance:
+        return
+    cl = eqx.tree_at(lambda p: p.contact, params, ClearanceContact())
+    st = rz.QuasiStaticSettings()
+    n = args.n_clearance
+    idx = np.arange(n)
+    for c in (int(c) for c in args.clearance.split(",")):
+        ev = mc.make_evaluator(spec, cl, beta, st)
+        blocks = [idx[i:i + c] for i in range(0, n, c)]
+        for threads in sorted({1, chunk_threads(cl, st)}):
+            comp, med = timed(lambda ev=ev, t=threads: side_by_side(
+                lambda b: ev(key, b)["peak_to_peak"], blocks, t), repeats=args.repeats)
+            rate = n / med * 60
+            side = f", {threads} chunks side by side" if threads > 1 else ""
+            rows.append(("clearance", f"batched engine, chunk {c}{side}", c, comp, rate,
+                         rate / loop_rate, None))
             print(rows[-1], flush=True)
 
 
