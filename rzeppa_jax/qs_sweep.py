@@ -57,7 +57,9 @@ def chain_starts(models: Model, settings, theta0):
 
 def nominal(models: Model) -> Model:
     """The batch's first joint with its errors set to zero: the nominal joint (a batch of a
-    Monte Carlo or an allocation shares its params and articulation)."""
+    Monte Carlo or an allocation shares its params and articulation; a batch that mixes
+    them starts every joint from its first joint's, and Newton has further to go: a lane
+    that fails is handled as any start that fails, ``nominal_starts``)."""
     first = jax.tree.map(lambda x: x[0], models)
     return make_model(first.params, jax.tree.map(jnp.zeros_like, first.errors), first.beta)
 
