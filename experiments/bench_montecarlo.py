@@ -8,13 +8,19 @@ program (value and gradient w.r.t. the 30 errors, ``allocate.SampleEvaluator``: 
 sweep, then the gradient at its roots) with the gradient taken either way
 (``QuasiStaticSettings.gradient``: "tangent", the default, or "dense", the program before
 2026-12-22; "tangent" also with one chunk at a time, the evaluator's chunks otherwise running
-side by side, one a core), with the ratio to "dense" at the same chunk size.
+side by side, one a core), with the ratio to "dense" at the same chunk size; the value-only
+rows also with chunks side by side (one a core, as ``rzeppa montecarlo`` runs them where
+the chunk's program allows, ``distributed.chunk_threads``); and the clearance contact model's
+value only (``--clearance`` chunk sizes, ``--n-clearance`` joints), one chunk at a time and
+side by side.
 
     python experiments/bench_montecarlo.py            # quasi-static n = 256, dynamic n = 16
     python experiments/bench_montecarlo.py --quick    # fewer chunk sizes
     python experiments/bench_montecarlo.py --qs-only  # the quasi-static rows alone
     python experiments/bench_montecarlo.py --qs-only --engines batched,batched-dense --chunks 16,64
     python experiments/bench_montecarlo.py --qs-only --engines batched --chunks 16 --gradients 16,64
+    python experiments/bench_montecarlo.py --qs-only --engines batched --chunks 16,64 \
+        --gradients 16 --clearance 16 --n-clearance 64        # issue 18's three figures
 
 Samples: the paper's error sizes as tolerances on every window and inner groove (flatness
 +-0.2 mm, inner groove radius +-0.3 mm, inclination +-0.5 deg, uniform), beta = 15 deg.
@@ -97,13 +103,7 @@ def main():
             print(rows[-1], flush=True)
             threads = chunk_threads(params, st)
             if threads > 1:  # as `rzeppa montecarlo` runs them: one chunk a core
-                blocks = [idx[i:i + c] for i in range(0, args.n, c)]
-
-                def run_side(ev=ev, blocks=blocks, threads=threads):
-                    return side_by_side(lambda b: ev(key, b)["peak_to_peak"], blocks, threads)
-
-                _, med = timed(run_side, repeats=args.repeats)
-                rate = args.n / med * 60
+                _, rate = _chunks_rate(ev, key, args.n, c, threads, args.repeats)
                 rows.append(("quasi-static", f"{engine} engine, chunk {c}, {threads} chunks "
                              "side by side", c, 0.0, rate, rate / loop_rate,
                              rate / dense[c] if c in dense else None))
@@ -160,6 +160,16 @@ def _gradient_rows(rows, args, params, beta, spec, key, loop_rate):
             print(rows[-1], flush=True)
 
 
+def _chunks_rate(ev, key, n, c, threads, repeats):
+    """(compile s, samples a minute) of the evaluator ``ev`` over samples 0..n-1 in chunks of
+    c, ``threads`` chunks at a time (``distributed.side_by_side``, as a Monte Carlo runs them)."""
+    idx = np.arange(n)
+    blocks = [idx[i:i + c] for i in range(0, n, c)]
+    comp, med = timed(lambda: side_by_side(lambda b: ev(key, b)["peak_to_peak"], blocks,
+                                           threads), repeats=repeats)
+    return comp, n / med * 60
+
+
 def _clearance_rows(rows, args, params, beta, spec, key, loop_rate):
     """The clearance contact model's value-only Monte Carlo (the batched engine, the default
     play), one chunk at a time and side by side where its program allows (``chunk_threads``);
@@ -170,15 +180,10 @@ def _clearance_rows(rows, args, params, beta, spec, key, loop_rate):
         return
     cl = eqx.tree_at(lambda p: p.contact, params, ClearanceContact())
     st = rz.QuasiStaticSettings()
-    n = args.n_clearance
-    idx = np.arange(n)
     for c in (int(c) for c in args.clearance.split(",")):
         ev = mc.make_evaluator(spec, cl, beta, st)
-        blocks = [idx[i:i + c] for i in range(0, n, c)]
         for threads in sorted({1, chunk_threads(cl, st)}):
-            comp, med = timed(lambda ev=ev, t=threads: side_by_side(
-                lambda b: ev(key, b)["peak_to_peak"], blocks, t), repeats=args.repeats)
-            rate = n / med * 60
+            comp, rate = _chunks_rate(ev, key, args.n_clearance, c, threads, args.repeats)
             side = f", {threads} chunks side by side" if threads > 1 else ""
             rows.append(("clearance", f"batched engine, chunk {c}{side}", c, comp, rate,
                          rate / loop_rate, None))
