@@ -13,8 +13,8 @@ per-joint trust region from the ideal kinematics (the package's before 2026-12-2
 ``trust_region_starts`` below, patched in while its program is traced), and "per-joint".
 Each engine's chunk program is compiled first (timed apart), then every engine runs the n
 joints, one chunk at a time, in turn, ``--repeats`` rounds (the machine's speed moves all of
-them); printed: joints a minute of each (median), the ratio to the per-joint engine in the
-first round, the joints each could not converge, and the largest difference of the
+them); printed: joints a minute of each (median), the ratio to the per-joint engine (of the
+medians), the joints each could not converge, and the largest difference of the
 irregularities from the per-joint engine's, relative to each joint's peak-to-peak, where both
 converged.
 
@@ -40,6 +40,8 @@ from rzeppa_jax import qs_batched, qs_sweep, study
 from rzeppa_jax.contact import ClearanceContact
 from rzeppa_jax.kinematics import make_model
 from rzeppa_jax.units import MM
+
+from _timing import alternate  # noqa: E402  (same folder: programs timed round-robin)
 
 
 def trust_region_starts(models, settings, theta0):
@@ -74,13 +76,13 @@ def _patched(patch):
 
 
 def engines(n, chunk, beta_deg, repeats):
-    """Each engine's chunk program compiled (timed apart), then the chunks of every engine
-    in turn, ``repeats`` rounds: the median time of each engine's pass over the n joints."""
+    """Each engine's chunk program compiled (timed apart), then each engine's pass over the
+    n joints, the engines in turn, ``repeats`` rounds (``_timing.alternate``): medians."""
     spec = mc.ToleranceSpec.paper()
     xi = jax.vmap(lambda i: spec.standard_sample(jax.random.fold_in(jax.random.key(0), i)))(
         jnp.arange(n))
     params = rz.JointParams(contact=ClearanceContact())
-    progs, out = {}, {}
+    progs = {}
     for name, (engine, patch) in ENGINES.items():
         settings = rz.QuasiStaticSettings(engine=engine)
 
@@ -93,24 +95,23 @@ def engines(n, chunk, beta_deg, repeats):
         progs[name] = jax.jit(run).lower(jax.tree.map(lambda a: a[:chunk], xi)).compile()
         _patched(before)
         print(f"{name}: compile {time.perf_counter() - t:.1f} s", flush=True)
-    times = {name: [] for name in progs}
-    for _ in range(repeats):
-        for name, prog in progs.items():
-            t = time.perf_counter()
-            rs, oks = [], []
-            for i in range(0, n, chunk):
-                r, ok = jax.block_until_ready(prog(jax.tree.map(lambda a: a[i:i + chunk], xi)))
-                rs.append(np.asarray(r))
-                oks.append(np.asarray(ok))
-            times[name].append(time.perf_counter() - t)
-            out[name] = (np.concatenate(rs), np.concatenate(oks))
+    out = {}  # each engine's (r, ok) over the n joints, from its last timed pass
+
+    def sweep_all(name):  # the n joints, one chunk at a time, on the host
+        parts = [progs[name](jax.tree.map(lambda a: a[i:i + chunk], xi))
+                 for i in range(0, n, chunk)]
+        out[name] = tuple(np.concatenate([np.asarray(p[k]) for p in parts]) for k in (0, 1))
+        return out[name]
+
+    times = alternate({name: (lambda name=name: sweep_all(name)) for name in progs},
+                      repeats=repeats)
     ref_r, ref_ok = out["per-joint"]
     for name, (r, ok) in out.items():
         run_s = float(np.median(times[name]))
         both = ok & ref_ok
         diff = np.abs(r - ref_r).max(axis=1) / np.ptp(ref_r, axis=1)
         print(f"{name}: {60 * n / run_s:.0f} joints/min (median of {repeats}), "
-              f"{times['per-joint'][0] / times[name][0]:.2f}x per-joint in round 1, "
+              f"{np.median(times['per-joint']) / run_s:.2f}x per-joint, "
               f"not converged {np.nonzero(~ok)[0].tolist()}, largest |r - per-joint's| / "
               f"peak-to-peak where both converged ({int(both.sum())}): "
               f"{diff[both].max():.2e}", flush=True)
