@@ -216,4 +216,20 @@ def sweep(models: Model, settings, atol, roots: bool = False, path: bool = False
     return r, ok, its
 
 
-__all__ = ["chain_starts", "grid", "nominal", "nominal_starts", "revolution", "sweep"]
+def single(model: Model, settings, atol):
+    """One joint's revolution by the batched engine, as ``quasistatic._sweep`` returns it
+    (``QuasiStaticSettings.solve``: a batch of one, its chains side by side): the angles
+    (n,), the roots z and path rates z' (n, 15) in angle order, the result at each angle
+    (the joint's: the engine flags a joint, not an angle) and the Newton passes its lanes
+    ran."""
+    models = jax.tree.map(lambda x: jnp.asarray(x)[None], model)
+    _, ok, passes, z, zvel = sweep(models, settings, atol, path=True)
+    theta = angles(settings).reshape(-1)
+    code = optx.RESULTS.where(ok[0], optx.RESULTS.successful,
+                              optx.RESULTS.nonlinear_max_steps_reached)
+    code = jax.tree.map(lambda c: jnp.broadcast_to(c, theta.shape), code)
+    return theta, z[0], zvel[0], code, jnp.sum(passes.lanes)
+
+
+__all__ = ["chain_starts", "grid", "nominal", "nominal_starts", "revolution", "single",
+           "sweep"]

@@ -75,12 +75,12 @@ class QuasiStaticSettings(AbstractSolutionPath):
         kinematics uses 10-25, Newton along the continuation 2-4).
     chains: parallel continuation chains over the revolution (``_sweep``; the per-joint engine
         runs one where the contact model asks: ``SolverHints.check_chain_starts``).
-    engine: how a batch of joints is swept (``irregularity_batch``, the Monte Carlo path):
-        "batched" (default) solves every joint and chain of the batch in one set of loops
-        (``qs_batched``: the same roots as the per-joint engine to 1e-10 of the peak-to-peak,
-        a chunk program that traces and compiles 4.5-7x faster, a failed continuation step
-        tried again in halves); "per-joint" vmaps the single-joint sweep (optimistix's
-        solvers, as ``solve`` and the gradients use; the fallback's engine).  Figures:
+    engine: how joints are swept (``irregularity_batch``, the Monte Carlo path, and
+        ``solve``, a batch of one): "batched" (default) solves every joint and chain of the
+        batch in one set of loops (``qs_batched``: the same roots as the per-joint engine to
+        1e-10 of the peak-to-peak, a chunk program that traces and compiles 4.5-7x faster, a
+        failed continuation step tried again in halves); "per-joint" vmaps the single-joint
+        sweep (optimistix's solvers, as the gradients use; the fallback's engine).  Figures:
         docs/performance.md.
     jacobian: how the batched engine's Newton passes get G_z: "per-ball" (default) assembles
         it from each ball's derivatives in its five coordinates (``contact.paper_balls``,
@@ -446,8 +446,9 @@ def _irregularity(model: Model, settings: QuasiStaticSettings):
 # ----------------------------------------------------------------------------- sweep
 def _solve_sweep(model: Model, settings: QuasiStaticSettings) -> SimulationResult:
     """The sweep and every output on it (``QuasiStaticSettings.solve``)."""
-    n = settings.samples_per_revolution
-    theta, z, zvel, result, steps = _sweep(model, settings)
+    n, atol = settings.samples_per_revolution, _newton_atol(settings, model)
+    theta, z, zvel, result, steps = (qs_sweep.single(model, settings, atol)
+                                     if settings.batched_engine(model) else _sweep(model, settings))
     g = jax.vmap(lambda zz, th: residual(zz, th, model, settings.inertial))(z, theta)
     gnorm = jnp.max(jnp.abs(g), axis=-1)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import enum
 import time
+import warnings
 
 import equinox as eqx
 import jax
@@ -107,10 +108,24 @@ def simulate(
         throw: raise ``SimulationError`` on failure (only outside jit/vmap); with False the
             result carries its ``result`` code (and the solvers' own) to inspect.
     """
-    path = _path(settings)
+    args = prepared(params, errors, beta, _path(settings))
     # through a stored trace where the compilation cache is on (_stored), as the CLI's runs
-    return checked(_stored.call(solve_program, *prepared(params, errors, beta, path)), beta,
-                   throw)
+    run = lambda a: _stored.call(solve_program, *a)  # noqa: E731
+    return checked(_or_fallback(run(args), args, run), beta, throw)
+
+
+def _or_fallback(res, args, run):
+    """``res``; or, where it did not converge and its path has a ``fallback()`` (the
+    quasi-static batched engine's: the per-joint engine with the trust region at every angle,
+    as Monte Carlo re-solves a failed sample), ``run`` of the same inputs on that path.
+    Concrete results only (under jit or vmap the result's code is the answer)."""
+    fallback, ok = args[-1].fallback(), res.ok
+    if fallback is None or isinstance(ok, jax.core.Tracer) or bool(ok):
+        return res
+    warnings.warn(f"{res.method} path: the solve did not converge at every angle; solving "
+                  "the joint again with the fallback (the per-joint engine, the trust region "
+                  "at every angle)", RuntimeWarning, stacklevel=3)
+    return run(args[:-1] + (fallback,))
 
 
 def quasistatic(
@@ -139,12 +154,19 @@ def timed_simulate(params, errors, beta, settings):
     """simulate() plus wall times: (result, compile_s, run_s).  The program is lowered and
     compiled ahead of time (compile_s; a cache hit if this process compiled it before; with
     the compilation cache on, its trace is stored too, ``_stored``: a later run loads it
-    instead of tracing), then run once (run_s)."""
+    instead of tracing), then run once (run_s); a fallback's (``_or_fallback``) added to
+    both."""
     args = prepared(params, errors, beta, _path(settings))
-    t0 = time.perf_counter()
-    compiled = _stored.compiled(solve_program, args,  # a bar is a host callback: not stored
-                                store=not getattr(args[-1], "progress", False))
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    res = jax.block_until_ready(compiled(*args))
-    return checked(res, beta, True), compile_s, time.perf_counter() - t0
+    times = [0.0, 0.0]
+
+    def run(a):
+        t0 = time.perf_counter()
+        compiled = _stored.compiled(solve_program, a,  # a bar is a host callback: not stored
+                                    store=not getattr(a[-1], "progress", False))
+        t1 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*a))
+        times[0], times[1] = times[0] + t1 - t0, times[1] + time.perf_counter() - t1
+        return out
+
+    res = _or_fallback(run(args), args, run)
+    return checked(res, beta, True), times[0], times[1]

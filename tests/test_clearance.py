@@ -25,7 +25,11 @@ from rzeppa_jax.params import MM, ClearanceContact
 pytestmark = pytest.mark.xdist_group("clearance")  # one worker compiles each program once
 
 ZERO_PLAY = ClearanceContact(radial_clearance=0.0, window_clearance=0.0)
-STATICS = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4, inertial=False)
+# the pure statics on the per-joint engine (optimistix's solvers): the physics tests' program
+# and the reference the batched engine is checked against (``BATCHED``, the same otherwise)
+STATICS = rz.QuasiStaticSettings(samples_per_revolution=32, chains=4, inertial=False,
+                                 engine="per-joint")
+BATCHED = dataclasses.replace(STATICS, engine="batched")
 RUNNING = rz.QuasiStaticSettings()  # the default program: shared with `reproduce --quick`
 
 
@@ -157,13 +161,13 @@ def test_batched_engine_finds_the_per_joint_roots(statics):
     cases = ("ideal", "flatness", "population_1", "population_2")
     models = jax.tree.map(lambda *x: jnp.stack(x), *[
         make_model(params, ERRORS[k](), 15.0 * rz.DEG) for k in cases])
-    assert STATICS.batched_engine(models)
-    r, ok = jax.jit(STATICS.irregularity_batch)(models)
+    assert BATCHED.batched_engine(models)
+    r, ok = jax.jit(BATCHED.irregularity_batch)(models)
     assert np.all(np.asarray(ok))
     refs = [np.asarray(statics(c, k, 15.0).irregularity) for k in cases]
     # and the refined extrema's sweep (``qs_extrema``, the allocation's check), which starts
     # its chains itself: with the damped start it read 212 % for a joint of 0.035 % (measured)
-    refined = dataclasses.replace(STATICS, refine=True)
+    refined = dataclasses.replace(BATCHED, refine=True)
     r_x, ok_x, hi, lo = jax.jit(refined.extremes_batch)(models)
     assert np.all(np.asarray(ok_x))
     for i, case in enumerate(cases):
@@ -218,9 +222,11 @@ def test_each_chain_start_agrees_with_the_chain_before_it():
     r_x, ok_x, _, _ = jax.jit(dataclasses.replace(RUNNING, refine=True).extremes_batch)(
         models)
     ref = np.asarray(rz.quasistatic(params, errors, 15.0 * rz.DEG,
-                                    dataclasses.replace(RUNNING, chains=1)).irregularity)
+                                    dataclasses.replace(RUNNING, chains=1, engine="per-joint")
+                                    ).irregularity)
     # and the per-joint engine asked for its default 8 chains runs one on this model
-    per_joint = rz.quasistatic(params, errors, 15.0 * rz.DEG, RUNNING).irregularity
+    per_joint = rz.quasistatic(params, errors, 15.0 * rz.DEG,
+                               dataclasses.replace(RUNNING, engine="per-joint")).irregularity
     assert bool(ok[0]) and bool(ok_x[0])
     for got in (r[0], r_x[0], per_joint):
         np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=1e-6 * np.ptp(ref))

@@ -39,8 +39,8 @@ def mc_reference(spec, params):
 
 def test_vmapped_batch_equals_single_simulations(spec, params, mc_reference, qs_runs):
     """Each sample's metrics (the default, batched engine: qs_batched, the chunk inside the
-    loops) equal those of the same errors simulated alone with rz.simulate (the per-joint
-    engine, optimistix's solvers, the quasi-static program of the other tests): 1e-10
+    loops) equal those of the same errors simulated alone with rz.simulate on the per-joint
+    engine (optimistix's solvers; test_quasistatic compares it with the default): 1e-10
     relative.  Two solvers of the same equations, both to 1e-8 N m with the last Newton step
     below 1e-8 + 1e-10 |z| urad, so the roots and the rates from them agree far inside that
     (measured: 7e-13 of the peak-to-peak on 16 joints, experiments/qs_engines.py)."""
@@ -49,7 +49,8 @@ def test_vmapped_batch_equals_single_simulations(spec, params, mc_reference, qs_
     assert mc_reference.ok.all()
     key = jax.random.key(SEED)
     for i in (0, 5):
-        res = rz.simulate(params, spec.sample(key, i), BETA, rz.QuasiStaticSettings())
+        res = rz.simulate(params, spec.sample(key, i), BETA,
+                          rz.QuasiStaticSettings(engine="per-joint"))
         m = mc.signal_metrics(res.irregularity, res.samples_per_revolution)
         for name in mc.METRICS:
             np.testing.assert_allclose(mc_reference.samples[name][i], float(m[name]),

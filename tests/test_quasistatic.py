@@ -276,18 +276,48 @@ def test_implicit_gradient_matches_dynamic_gradient(params, qs_gradient, dyn_gra
 
 
 # ----------------------------------------------------------------------------- failure
-def test_non_convergence_is_reported_with_angle_and_residual(params):
+def test_non_convergence_is_reported_with_angle_and_residual(params, monkeypatch):
     """An equilibrium that cannot meet its tolerance raises SimulationError naming the input
     angle and the residual (an unreachable atol, below round-off, stands in for an error so
-    large that Newton cannot converge; same compiled program as the default)."""
+    large that Newton cannot converge; same compiled program as the default).  The batched
+    engine fails first, and ``simulate`` says so and solves the joint again on the path's
+    ``fallback()``, which fails too.  Here the fallback is the per-joint engine at the same
+    settings (the program ``test_a_single_joint_takes_the_batched_engine_and_its_roots``
+    compiles): the real one (robust, one chain, 4x the steps: test_montecarlo checks those
+    settings) is a program of its own, ~2 min here to compile and to run to its step limit
+    at every angle."""
+    monkeypatch.setattr(rz.QuasiStaticSettings, "fallback", lambda self: (
+        dataclasses.replace(self, engine="per-joint") if self.engine == "batched" else None))
     settings = rz.QuasiStaticSettings(atol=1e-30, rtol=1e-30)
     with pytest.raises(
         rz.SimulationError, match=r"quasi-static equilibrium did not converge.*at input angle "
         r"[0-9.]+ deg.*max residual"
-    ):
+    ), pytest.warns(RuntimeWarning, match="solving the joint again with the fallback"):
         rz.simulate(params, rz.paper_flatness(), 15 * rz.DEG, settings)
-    res = rz.simulate(params, rz.paper_flatness(), 15 * rz.DEG, settings, throw=False)
+    with pytest.warns(RuntimeWarning, match="fallback"):
+        res = rz.simulate(params, rz.paper_flatness(), 15 * rz.DEG, settings, throw=False)
     assert not bool(res.equilibrium_result == optx.RESULTS.successful)
+
+
+def test_a_single_joint_takes_the_batched_engine_and_its_roots(params, qs_runs):
+    """``rz.simulate`` on the quasi-static path solves one joint with the batched engine (a
+    batch of one: issue 18's single-joint path, ~2x faster than the per-joint sweep) and
+    gives the per-joint engine's answers (optimistix's solvers, another path to the same
+    roots): the irregularity to 1e-9 of its peak-to-peak and every observable to 1e-9 of its
+    largest magnitude.  Both meet G = 0 to 1e-8 N m with the last Newton step below
+    1e-8 + 1e-10 |z| urad, so the roots agree far inside that (measured: 7e-13 of the
+    peak-to-peak, 5e-12 of the observables, the flatness case at 15 deg)."""
+    assert rz.QuasiStaticSettings().engine == "batched"
+    batched = qs_runs("flatness", 15.0)
+    single = rz.simulate(params, rz.paper_flatness(), 15 * rz.DEG,
+                         rz.QuasiStaticSettings(engine="per-joint"))
+    r_b, r_s = np.asarray(batched.irregularity), np.asarray(single.irregularity)
+    assert np.max(np.abs(r_b - r_s)) < 1e-9 * np.ptp(r_s)
+    for (where, a), b in zip(jax.tree_util.tree_leaves_with_path(batched.obs),
+                             jax.tree.leaves(single.obs)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(b)), jax.tree_util.keystr(where)
+    assert bool(batched.ok) and int(batched.num_steps) > 0
 
 
 @pytest.mark.parametrize("inertial", [True, False])
