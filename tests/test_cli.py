@@ -2,6 +2,7 @@
 
 import json
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -286,3 +287,24 @@ def test_a_closed_pipe_ends_the_command_quietly(monkeypatch, capsys):
     monkeypatch.setattr(sys, "stdout", _Closed())
     assert cli.main(["init-config"]) == 1
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_a_warning_during_a_command_is_one_line_on_stderr(tmp_path, monkeypatch, capsys):
+    """A warning the package raises while a command runs (e.g. a joint solved again on the
+    quasi-static fallback) reaches the user as one ``rzeppa: warning:`` line, as the
+    command's own messages, not Python's file-and-line display; and the interpreter's own
+    display is back once the command returns."""
+    real = config.load
+
+    def load(path):
+        warnings.warn("the batched engine did not converge", RuntimeWarning)
+        return real(path)
+
+    monkeypatch.setattr(config, "load", load)
+    study = tmp_path / "study.toml"
+    study.write_text("[joint]\narticulation_deg = 15\n")
+    before = warnings.showwarning
+    assert cli.main(["check", str(study), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert err == "rzeppa: warning: the batched engine did not converge\n"
+    assert warnings.showwarning is before

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 
 from .. import _x64  # noqa: F401
 from ._common import MAX_ORDER as MAX_ORDER
@@ -170,6 +171,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(message, category, filename, lineno, file=None, line=None):
+    """A warning raised while a command runs (a joint solved again on the fallback, a
+    compilation cache it cannot use) as one line on stderr, as the command's own messages,
+    not Python's file-and-line display."""
+    print(f"rzeppa: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv=None) -> int:
     from .._cache import enable_compile_cache, use_storable_checks
     from .._xla import use_measured_cpu_flags
@@ -186,7 +194,9 @@ def main(argv=None) -> int:
     # callbacks (a second run of any command loads its programs instead of compiling them)
     use_storable_checks()
     try:
-        return args.func(args)
+        with warnings.catch_warnings():  # restores the interpreter's own display afterwards
+            warnings.showwarning = _one_line
+            return args.func(args)
     except BrokenPipeError:
         # the reader went away (`rzeppa check study.toml | head`): nothing to report; point
         # stdout at /dev/null so that the interpreter's final flush does not raise again
