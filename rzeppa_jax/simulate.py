@@ -87,7 +87,7 @@ def simulate(
 
     ``settings`` selects the solution path: ``SolverSettings`` (default) integrates the
     equations of motion in time; ``QuasiStaticSettings`` (or ``Method.QUASISTATIC``) sweeps the
-    kineto-static equilibrium over one revolution (``quasistatic``), ~50x faster, with the same
+    kineto-static equilibrium over one revolution (``quasistatic``), ~40x faster, with the same
     result fields.
 
     Pure and jit-compiled (one compilation for all error values and articulation angles; the
