@@ -1,5 +1,5 @@
 """The single-joint path a user meets first: `rzeppa simulate` on the quasi-static path, by
-the batched engine (the default since 2026-12-26) and by the per-joint one, against the
+the batched engine (the default since 2026-12-25) and by the per-joint one, against the
 dynamic default, in one process (issue 18, must-show 6).
 
     python experiments/bench_single.py [--repeats 7] [--beta 15]
@@ -43,15 +43,15 @@ def main():
     print("| case | path | compile s | first call s | later calls s (median) | "
           "x dynamic, first call | x dynamic, later | peak-to-peak % |")
     print("|---|---|---|---|---|---|---|---|")
-    compiled = {}
+    compiled = set()  # the paths whose program is built: each compiles at its first case only
     for case, errors in CASES.items():
         errors = errors()
         rows = {}
         for name, path in PATHS.items():
             res, compile_s, first = timed_simulate(params, errors, beta, path)
-            rows[name] = (compile_s if name not in compiled else None, first,
+            rows[name] = (None if name in compiled else compile_s, first,
                           100 * float(np.ptp(np.asarray(res.irregularity))))
-            compiled[name] = True
+            compiled.add(name)
         later = alternate({k: (lambda p: lambda: rz.simulate(params, errors, beta, p))(p)
                            for k, p in PATHS.items()}, repeats=args.repeats)
         med = {k: statistics.median(v) for k, v in later.items()}
